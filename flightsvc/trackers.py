@@ -21,7 +21,7 @@ from perception.tracking import Tracker
 if TYPE_CHECKING:
     from perception.tracking.fusion_net import FusionNet
 
-__all__ = ["SHIPPED_WEIGHTS", "TRACKERS", "make_tracker", "shipped_net"]
+__all__ = ["SHIPPED_WEIGHTS", "TRACKERS", "make_tracker", "parse_tracker_spec", "shipped_net"]
 
 log = logging.getLogger("flightsvc.trackers")
 
@@ -55,17 +55,17 @@ def _opencv(kind: str) -> Callable[[], Tracker]:
     return build
 
 
-def _fusion(mode: str, *, trained: bool) -> Callable[[], Tracker]:
-    def build() -> Tracker:
+def _fusion(mode: str, *, trained: bool) -> Callable[..., Tracker]:
+    def build(**options: object) -> Tracker:
         from perception.tracking.fusion import FusionConfig, FusionTracker
 
         net = shipped_net() if trained else None
-        return FusionTracker(FusionConfig(mode=mode), net=net)  # type: ignore[arg-type]
+        return FusionTracker(FusionConfig(mode=mode, **options), net=net)  # type: ignore[arg-type]
 
     return build
 
 
-TRACKERS: dict[str, Callable[[], Tracker]] = {
+TRACKERS: dict[str, Callable[..., Tracker]] = {
     "csrt": _opencv("csrt"),
     "kcf": _opencv("kcf"),
     "fusion": _fusion("combined", trained=True),
@@ -79,10 +79,46 @@ TRACKERS: dict[str, Callable[[], Tracker]] = {
 }
 
 
-def make_tracker(name: str) -> Tracker:
-    """Build a fresh tracker by name; unknown names raise ValueError listing the known ones."""
+def _option_value(text: str) -> object:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_tracker_spec(spec: str) -> tuple[str, dict[str, object]]:
+    """``NAME`` or ``NAME:key=value,key=value`` (fusion trackers only: ``FusionConfig`` fields,
+    e.g. ``fusion-random:fusion=responses,interp=0.02``) → ``(name, options)``.
+
+    Raises ValueError naming the unknown tracker or field, so a typo never runs a default."""
+    name, _, rest = spec.partition(":")
+    if name not in TRACKERS:
+        raise ValueError(f"unknown tracker {name!r}; known: {', '.join(sorted(TRACKERS))}")
+    options: dict[str, object] = {}
+    if not rest:
+        return name, options
+    if name in ("csrt", "kcf"):
+        raise ValueError(f"tracker {name!r} takes no options (got {rest!r})")
+    from dataclasses import fields
+
+    from perception.tracking.fusion import FusionConfig
+
+    known = {f.name for f in fields(FusionConfig)} - {"mode"}
+    for item in rest.split(","):
+        key, eq, value = item.partition("=")
+        if not eq or key not in known:
+            raise ValueError(f"bad tracker option {item!r} in {spec!r}; options: {', '.join(sorted(known))}")
+        options[key] = _option_value(value)
+    return name, options
+
+
+def make_tracker(spec: str) -> Tracker:
+    """Build a fresh tracker from a name or ``NAME:key=value,...`` spec (:func:`parse_tracker_spec`);
+    bad specs raise ValueError."""
+    name, options = parse_tracker_spec(spec)
     try:
-        factory = TRACKERS[name]
-    except KeyError:
-        raise ValueError(f"unknown tracker {name!r}; known: {', '.join(sorted(TRACKERS))}") from None
-    return factory()
+        return TRACKERS[name](**options)
+    except TypeError as exc:  # a FusionConfig value of the wrong type
+        raise ValueError(f"tracker {spec!r}: {exc}") from None

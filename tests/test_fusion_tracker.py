@@ -263,3 +263,29 @@ def test_augmentations() -> None:
     np.testing.assert_array_equal(vx[:, 2], voxels[:, 0])
     fr, _ = augment_triplets(frames, voxels, rng, UDTConfig(**{**only, "p_random_order": 1.0}))
     np.testing.assert_array_equal(fr[:, [1, 2]], frames[:, [2, 1]])
+
+
+def test_response_fusion_follows_and_survives_black_frames() -> None:
+    """``fusion="responses"``: with the frames blacked out after a few steps (harsh light), the
+    frame branch's flat response gets ~no weight and the events carry the track."""
+    obs, boxes = _sequence()
+    dark = [o if k < 5 else Observation(o.t_us, Frame(o.t_us, np.zeros((H, W), np.uint8),
+                                                      Modality.GRAY), o.events)
+            for k, o in enumerate(obs)]
+    ious = _run(FusionTracker(FusionConfig(fusion="responses")), dark, boxes)
+    assert (ious > 0.5).mean() >= 0.8
+    normal = _run(FusionTracker(FusionConfig(fusion="responses")), obs, boxes)
+    assert (normal > 0.5).mean() >= 0.9
+
+
+def test_min_window_floor_widens_the_search_for_small_targets() -> None:
+    tracker = FusionTracker(FusionConfig(min_window_px=48.0))
+    obs, _ = _sequence(n=3)
+    tracker.initialize(obs[0], BoxPx(60, 60, 6, 6))
+    st = tracker._state
+    assert st is not None
+    (x0, y0, ww, wh), = tracker._windows(st, [1.0])
+    assert (ww, wh) == (48.0, 48.0)
+    assert (x0 + ww / 2, y0 + wh / 2) == (63.0, 63.0)
+    res = tracker.update(obs[1])
+    assert res.box is not None and res.box.w == pytest.approx(6.0, rel=0.1)  # the box keeps its size

@@ -100,6 +100,11 @@ class FusionConfig:
     """
     padding: float = 2.0
     """Window = target·(1 + padding) per axis (DCFNet)."""
+    min_window_px: float = 0.0
+    """Smallest window side in image pixels (0: none). A 5 px drone with padding 2 gets a 15 px
+    window: it can move at most a few pixels between frames before it leaves the search region,
+    and its events are a handful of pixels. A floor on the window keeps a search range and
+    context around small targets (the target then covers less of the crop)."""
     sigma_factor: float = 0.1
     """Label sigma = crop/(1 + padding)·sigma_factor crop pixels (DCFNet/UDT), in feature cells ÷ stride."""
     lam: float = DEFAULT_LAMBDA
@@ -122,6 +127,11 @@ class FusionConfig:
     """Below this response peak the step is COASTING (no move, no model update)."""
     min_psr: float = 4.0
     """Below this PSR the step is COASTING."""
+    fusion: Literal["features", "responses"] = "features"
+    """``features``: one DCF on the summed spectra (eq. 17/18). ``responses``: one DCF per branch,
+    responses averaged with weights ``max(PSR - 1, 0)`` of each branch's best crop, so a branch
+    that sees nothing (a black frame, no events) does not drown the other. Measured on hdr-dev
+    with the random init: 0.362 mean AUC against 0.250 for ``features`` (docs/TRACKER.md)."""
     num_bins: int = DEFAULT_NUM_BINS
     seed: int = 0
     """Seed of the random init when no trained net is given."""
@@ -135,6 +145,10 @@ class FusionConfig:
             raise ValueError(f"num_scales must be odd (symmetric pyramid), got {self.num_scales}")
         if not 0.0 < self.interp <= 1.0:
             raise ValueError(f"interp must be in (0, 1], got {self.interp}")
+        if self.fusion not in ("features", "responses"):
+            raise ValueError(f"fusion must be 'features' or 'responses', got {self.fusion!r}")
+        if not self.min_window_px >= 0.0:
+            raise ValueError(f"min_window_px must be >= 0, got {self.min_window_px}")
         if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0:
             raise ValueError(f"bad scale/padding settings in {self}")
 
@@ -271,6 +285,34 @@ class FusionTracker:
                 return name
         return None
 
+    def _response(self, spectra: dict[_Branch, torch.Tensor], models: dict[_Branch, _Model],
+                  branch: _Branch) -> tuple[torch.Tensor, frozenset[_Branch]]:
+        """DCF response ``(S, H, W)`` of the step's model (see ``FusionConfig.fusion``) and the
+        branches too unsure to learn from this step (response fusion gates each branch's update
+        on its own peak and PSR, so a blacked-out frame cannot overwrite the frame model)."""
+        if branch != "fused" or self.config.fusion == "features":
+            model = models[branch]
+            return dcf_response(spectra[branch], model.zf, model.alphaf, self._feat), frozenset()
+        cfg = self.config
+        parts: list[tuple[float, torch.Tensor]] = []
+        unsure: set[_Branch] = set()
+        names: tuple[_Branch, ...] = ("frames", "events")
+        for b in names:
+            if b not in models:
+                continue
+            r = dcf_response(spectra[b], models[b].zf, models[b].alphaf, self._feat)
+            top = r[int(r.flatten(1).amax(dim=1).argmax())]
+            pk = response_peak(top)
+            psr = peak_to_sidelobe(top, pk)
+            if pk.value < cfg.min_peak or psr < cfg.min_psr:
+                unsure.add(b)
+            parts.append((max(pk.value, 0.0) * max(psr - 1.0, 0.0), r))
+        total = sum(q for q, _ in parts)
+        zero = torch.zeros_like(parts[0][1])
+        if total <= 0.0:
+            return sum((r for _, r in parts), zero) / len(parts), frozenset(unsure)
+        return sum((r * (q / total) for q, r in parts), zero), frozenset(unsure)
+
     def _scale_ids(self, st: _State) -> list[int]:
         """Which pyramid levels this step searches (the scale schedule, module docstring)."""
         cfg = self.config
@@ -292,9 +334,10 @@ class FusionTracker:
 
     def _windows(self, st: _State, scales: list[float]) -> list[Window]:
         pad = 1.0 + self.config.padding
+        floor = self.config.min_window_px
         out: list[Window] = []
         for s in scales:
-            ww, wh = st.w * pad * s, st.h * pad * s
+            ww, wh = max(st.w * pad, floor) * s, max(st.h * pad, floor) * s
             out.append((st.cx - ww / 2.0, st.cy - wh / 2.0, ww, wh))
         return out
 
@@ -367,8 +410,7 @@ class FusionTracker:
             if branch is None:  # no model yet for the inputs present (e.g. no events at init)
                 self._learn(st, spectra, scale_ids.index(cfg.num_scales // 2), (0.0, 0.0), 1.0)
                 return self._coast(obs, st)
-            model = st.models[branch]
-            resp = dcf_response(spectra[branch], model.zf, model.alphaf, self._feat)
+            resp, unsure = self._response(spectra, st.models, branch)
             best_vals = resp.flatten(1).amax(dim=1)
             pen = torch.tensor([self._penalties[i] for i in scale_ids], dtype=best_vals.dtype)
             best = int(torch.argmax(best_vals * pen).item())
@@ -387,11 +429,12 @@ class FusionTracker:
             img_w, img_h = _image_size(image, events)
             st.cx = min(max(st.cx, 0.0), float(img_w))
             st.cy = min(max(st.cy, 0.0), float(img_h))
-            pad = 1.0 + cfg.padding
-            st.w = min(max(ww / pad, st.min_wh[0]), st.max_wh[0])
-            st.h = min(max(wh / pad, st.min_wh[1]), st.max_wh[1])
+            st.w = min(max(st.w * scales[best], st.min_wh[0]), st.max_wh[0])
+            st.h = min(max(st.h * scales[best], st.min_wh[1]), st.max_wh[1])
             # The crop at the chosen scale is the new window, so its features are at the new scale.
-            self._learn(st, spectra, best, (peak.dy, peak.dx), cfg.interp)
+            sure = {k: v for k, v in spectra.items() if not unsure or k not in {*unsure, "fused"}}
+            if "frames" in sure or "events" in sure:
+                self._learn(st, sure, best, (peak.dy, peak.dx), cfg.interp)
         return self._result(obs, st, TrackState.TRACKING, peak.value)
 
     def _coast(self, obs: Observation, st: _State) -> TrackResult:

@@ -17,6 +17,8 @@ from flightsvc.trackers import TRACKERS as TRACKER_NAMES
 
 if TYPE_CHECKING:
     from flightsvc.config import Config
+    from flightsvc.drivers import FrameSource
+    from flightsvc.mqtt import MqttConfig
     from mav_bridge import GimbalFlavour
 
 __all__ = ["main"]
@@ -228,19 +230,49 @@ def _flavour(text: str | None) -> GimbalFlavour | None:
             "mount": GimbalFlavour.MOUNT_LEGACY}[text]
 
 
+def _input_option(driver: str) -> str:
+    """The option a driver takes its input under (``--input``): ``input``, or ``path`` (replay)."""
+    from flightsvc.drivers import get_driver
+
+    options = get_driver(driver).options
+    return "path" if "path" in options and "input" not in options else "input"
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not (sep and w.isdigit() and h.isdigit() and int(w) > 0 and int(h) > 0):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}")
+    return int(w), int(h)
+
+
+def _key_value(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    return key.strip(), value
+
+
 def _run_config(args: argparse.Namespace) -> Config:
     """The config file (or defaults) with every CLI flag that was given laid over it."""
     from flightsvc.config import apply_overrides, load_config
 
     cfg = load_config(args.config)
+    driver = args.source or cfg.source.driver
     flags: dict[str, object] = {
         "mavlink.url": args.mavlink, "mavlink.flavour": _flavour(args.flavour),
         "mavlink.sysid": args.sysid, "mavlink.compid": args.compid,
         "mavlink.signing_key_file": args.signing_key_file,
         "mavlink.allow_sysids": tuple(args.allow_sysid) if args.allow_sysid else None,
         "tracker.name": args.tracker, "mqtt.url": args.mqtt, "record.dir": args.record,
-        "source.driver": args.source, "source.options.input": args.input,
+        "source.driver": args.source,
     }
+    options: dict[str, object] = {
+        _input_option(driver): args.input, "seed": args.seed, "fps": args.fps,
+        "width": args.size[0] if args.size else None, "height": args.size[1] if args.size else None,
+        "events": True if args.events else None,
+    }
+    options.update(dict(args.option or []))
+    flags.update({f"source.options.{k}": v for k, v in options.items()})
     return apply_overrides(cfg, {k: v for k, v in flags.items() if v is not None})
 
 
@@ -251,45 +283,105 @@ def _cmd_config_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live_source(cfg: Config) -> FrameSource:
+    """The configured driver's source for a live ``run``: paced in real time and (synthetic) going
+    on past the scene's length unless the options say otherwise."""
+    from flightsvc.drivers import DriverError, FrameSource, get_driver, load_driver
+
+    name = cfg.source.driver
+    documented = get_driver(name).options
+    options = dict(cfg.source.options)
+    for key, value in (("realtime", True), ("endless", True)):
+        if key in documented:
+            options.setdefault(key, value)
+    source = load_driver(name, **options)
+    if not isinstance(source, FrameSource):
+        raise DriverError(name, "`run` needs a frame source; this driver has none")
+    return source
+
+
+def _mqtt_config(cfg: Config) -> MqttConfig | None:
+    from flightsvc.errors import ConfigError
+
+    if cfg.mqtt.url is None:
+        return None
+    from flightsvc.mqtt import MqttConfig, parse_mqtt_url
+
+    try:
+        return parse_mqtt_url(cfg.mqtt.url, MqttConfig(
+            vehicle=cfg.mqtt.vehicle, username=cfg.mqtt.username, password=cfg.mqtt.password,
+            ca_file=cfg.mqtt.ca_file))
+    except ValueError as exc:
+        raise ConfigError("mqtt.url", str(exc)) from None
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     import asyncio
     import dataclasses
 
-    from flightsvc.component import CameraApp
+    from flightsvc.component import FlightService
     from flightsvc.config import component_config
-    from flightsvc.errors import ConfigError
-    from flightsvc.scenario import closed_loop_spec
-    from flightsvc.synthetic import SyntheticCamera
-    from mav_bridge import parse_link_url
 
     cfg = _run_config(args)
-    if cfg.source.driver != "synthetic":
-        raise ConfigError("source.driver", f"{cfg.source.driver!r} is not wired into `run` yet "
-                                           "(synthetic only); the replay/opencv drivers exist")
-    try:
-        parse_link_url(cfg.mavlink.url)
-    except ValueError as exc:
-        raise ConfigError("mavlink.url", str(exc)) from None
     comp = dataclasses.replace(component_config(cfg), follow_target_sysid=args.follow_target_sysid,
                                landing_target=args.landing_target)
-    mqtt_cfg = None
-    if cfg.mqtt.url is not None:
-        from flightsvc.mqtt import MqttConfig, parse_mqtt_url
-
-        try:
-            mqtt_cfg = parse_mqtt_url(cfg.mqtt.url, MqttConfig(
-                vehicle=cfg.mqtt.vehicle, username=cfg.mqtt.username, password=cfg.mqtt.password,
-                ca_file=cfg.mqtt.ca_file))
-        except ValueError as exc:
-            raise ConfigError("mqtt.url", str(exc)) from None
-    app = CameraApp(comp, SyntheticCamera(closed_loop_spec(seed=args.seed)), mqtt=mqtt_cfg,
-                    record_dir=cfg.record.dir)
-    log.info("camera component %d on %s (tracker %s)%s%s", comp.component_id, comp.mavlink_url,
-             comp.tracker, f", MQTT {cfg.mqtt.url}" if mqtt_cfg else "",
+    mqtt_cfg = _mqtt_config(cfg)
+    source = _live_source(cfg)
+    svc = FlightService(comp, source, mqtt=mqtt_cfg, record_dir=cfg.record.dir)
+    log.info("camera component %d on %s, source %s, tracker %s%s%s", comp.component_id,
+             comp.mavlink_url, cfg.source.driver, comp.tracker,
+             f", MQTT {cfg.mqtt.url}" if mqtt_cfg else "",
              f", recording to {cfg.record.dir}" if cfg.record.dir else "")
     if comp.signing_key is not None:
         log.info("MAVLink 2 signing on: unsigned or badly signed messages are refused")
-    asyncio.run(_serve(app.run(duration_s=args.duration)))
+    asyncio.run(_serve(svc.run(duration_s=args.duration)))
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    import asyncio
+
+    import numpy as np
+
+    from flightsvc.component import ComponentConfig, FlightService
+    from flightsvc.drivers import load_driver
+    from flightsvc.drivers.replay import ReplaySource
+    from flightsvc.errors import ConfigError
+    from flightsvc.replay import replay_inputs
+    from flightsvc.trackers import parse_tracker_spec
+    from mav_bridge import parse_link_url
+
+    if args.mavlink is not None:
+        try:
+            parse_link_url(args.mavlink)
+        except ValueError as exc:
+            raise ConfigError("mavlink.url", str(exc)) from None
+    source = load_driver("replay", path=args.dir, realtime=args.realtime, speed=args.speed)
+    assert isinstance(source, ReplaySource)
+    inputs = replay_inputs(source)
+    tracker = args.tracker or inputs.tracker or "csrt"
+    try:
+        parse_tracker_spec(tracker)
+    except ValueError as exc:
+        raise ConfigError("tracker.name", f"the recording's tracker: {exc}; pass --tracker") from None
+    comp = ComponentConfig(mavlink_url=args.mavlink, tracker=tracker, gimbal_control=False,
+                           system_id=args.sysid)
+    svc = FlightService(comp, source, replay=inputs, record_dir=Path(args.out) if args.out else None,
+                        record_info={"replay_of": str(args.dir), "commands": inputs.origin.value})
+    seq = source.sequence
+    log.info("replaying %s (%d frames, %s%s) with %s; commands: %s; %d telemetry records",
+             seq.path, len(seq), seq.layout, ", events" if source.has_events else "", tracker,
+             inputs.origin.value, len(inputs.telemetry))
+    t0 = time.perf_counter()
+    asyncio.run(_serve(svc.run()))
+    elapsed = time.perf_counter() - t0
+    recs = svc.records
+    boxes = sum(1 for r in recs if r.track_box is not None)
+    geo = sum(1 for r in recs if r.geo_lat_lon is not None)
+    p50 = float(np.median([r.process_ms for r in recs])) if recs else float("nan")
+    print(f"replayed {len(recs)} frames in {elapsed:.1f} s ({tracker}, commands: {inputs.origin.value}): "
+          f"{boxes} with a track box, {geo} geolocated; frame processing p50 {p50:.1f} ms"
+          + (f"; output → {args.out}" if args.out else ""))
     return 0
 
 
@@ -349,9 +441,22 @@ def _cmd_mock_autopilot(args: argparse.Namespace) -> int:
 def _add_run_options(run: argparse.ArgumentParser) -> None:
     """`run` flags; each overrides the config file's value only when given."""
     run.add_argument("--config", metavar="FILE", help="TOML config (default: built-in defaults)")
-    run.add_argument("--source", choices=["synthetic", "replay", "opencv"],
-                     help="frame source [source.driver] (default synthetic: the closed-loop scene)")
-    run.add_argument("--input", metavar="PATH_OR_URL", help="source input [source.options.input]")
+    run.add_argument("--source", metavar="DRIVER",
+                     help="frame source: synthetic, replay, opencv or an installed plugin "
+                          "[source.driver] (default synthetic: the closed-loop scene)")
+    run.add_argument("--input", metavar="PATH_OR_URL",
+                     help="replay: sequence/recording dir or video [source.options.path]; opencv: "
+                          "device index, file, URL or GStreamer pipeline [source.options.input]")
+    run.add_argument("--size", type=_size, metavar="WxH",
+                     help="synthetic: image size; opencv: requested size [source.options.width/height]")
+    run.add_argument("--fps", type=float, help="synthetic: frame rate; opencv: requested rate "
+                                               "[source.options.fps]")
+    run.add_argument("--events", action="store_true",
+                     help="synthetic: also simulate the event camera [source.options.events]")
+    run.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
+                     help="any driver option [source.options.KEY], e.g. realtime=false, hfov_deg=70 "
+                          "(repeatable); `run` paces sources in real time and runs the synthetic "
+                          "scene endlessly unless realtime/endless are set")
     run.add_argument("--mavlink", metavar="URL",
                      help="udpin://H:P, udpout://H:P, tcpin://H:P, tcpout://H:P, serial:///dev/X:BAUD "
                           "[mavlink.url] (default udpout://127.0.0.1:14550)")
@@ -371,7 +476,7 @@ def _add_run_options(run: argparse.ArgumentParser) -> None:
                      help="send FOLLOW_TARGET from this second sysid (set the vehicle's FOLL_SYSID to it)")
     run.add_argument("--landing-target", action="store_true",
                      help="send LANDING_TARGET angles for precision landing on the tracked target")
-    run.add_argument("--seed", type=int, default=7, help="synthetic scene seed")
+    run.add_argument("--seed", type=int, help="synthetic scene seed [source.options.seed] (default 7)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
 
 
@@ -397,6 +502,23 @@ def _build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the MAVLink camera component (tracking, gimbal, geolocation)")
     _add_run_options(run)
     run.set_defaults(func=_cmd_run)
+
+    rep = sub.add_parser("replay", help="replay a recorded flight or a dataset through the service "
+                                        "(tracker, geolocation from the recorded telemetry, outputs)")
+    rep.add_argument("dir", metavar="DIR", help="recording, canonical sequence or public-layout dataset")
+    rep.add_argument("--mavlink", metavar="URL",
+                     help="also serve a ground station on this link (status, geo, commands; the "
+                          "gimbal is never steered) (default: offline)")
+    rep.add_argument("--sysid", type=int, help="MAVLink system id on --mavlink (default 1)")
+    rep.add_argument("--realtime", action="store_true",
+                     help="pace at the recorded rate (default: as fast as possible, no frame "
+                          "dropped, deterministic)")
+    rep.add_argument("--speed", type=float, default=1.0, help="with --realtime: speed factor")
+    rep.add_argument("--tracker", choices=sorted(TRACKER_NAMES),
+                     help="tracker (default: the recording's, else csrt)")
+    rep.add_argument("--out", metavar="DIR", help="record the replay (frames, tracks, geolocation, "
+                                                  "telemetry) to DIR")
+    rep.set_defaults(func=_cmd_replay)
 
     config = sub.add_parser("config", help="configuration")
     config_sub = config.add_subparsers(dest="config_command", required=True, metavar="CONFIG")

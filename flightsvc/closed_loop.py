@@ -3,7 +3,8 @@
 Both run in one event loop and talk real MAVLink bytes over UDP loopback. The GCS role sends the
 track command at :data:`flightsvc.scenario.COMMAND_TIME_S` with the target's box as an operator
 would draw it; the gimbal commands move the mock gimbal, whose reported attitude moves the
-rendered view. :func:`loop_metrics` turns the per-frame log into settling time and overshoot.
+rendered view (the ``synthetic`` driver follows the attitude the autopilot reports).
+:func:`loop_metrics` turns the per-frame log into settling time and overshoot.
 """
 
 from __future__ import annotations
@@ -11,14 +12,14 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from flightsvc.component import CameraApp, ComponentConfig, FrameRecord
+from flightsvc.component import ComponentConfig, FlightService, FrameRecord, FrameSink
+from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.scenario import COMMAND_TIME_S, closed_loop_mock_config, closed_loop_spec
-from flightsvc.synthetic import SyntheticCamera, SyntheticShot
 from sim.mock_autopilot import Direction, Flavour, MockAutopilot, MockAutopilotRunner, Recorder
 
 __all__ = ["ClosedLoopResult", "LoopMetrics", "loop_metrics", "run_closed_loop"]
@@ -99,17 +100,21 @@ def _free_udp_port() -> int:
 async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float = 9.0,
                           tracker: str = "csrt", offset_norm: float = 0.33,
                           follow_target_sysid: int | None = None,
-                          landing_target: bool = False,
-                          frame_sink: Callable[[SyntheticShot, FrameRecord], None] | None = None,
+                          landing_target: bool = False, frame_sink: FrameSink | None = None,
+                          events: bool = False, record_dir: Path | None = None,
                           ) -> ClosedLoopResult:
-    """Fly ``duration_s`` of the closed-loop scenario; the track command goes out at 1.5 s."""
+    """Fly ``duration_s`` of the closed-loop scenario; the track command goes out at 1.5 s.
+    ``events`` simulates the event camera too (the fusion trackers use it); ``record_dir``
+    records the flight."""
     spec = closed_loop_spec(seed=seed)
     mock = MockAutopilot(closed_loop_mock_config(spec, flavour, offset_norm=offset_norm))
     port = _free_udp_port()
-    app = CameraApp(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", tracker=tracker,
-                                    follow_target_sysid=follow_target_sysid,
-                                    landing_target=landing_target),
-                    SyntheticCamera(spec), frame_sink=frame_sink)
+    app = FlightService(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", tracker=tracker,
+                                        follow_target_sysid=follow_target_sysid,
+                                        landing_target=landing_target),
+                        SyntheticSource(spec=spec, events=events, realtime=True),
+                        frame_sink=frame_sink, record_dir=record_dir,
+                        record_info={"scene": spec.name, "seed": seed})
     ack: int | None = None
     command_t_us = 0
     async with MockAutopilotRunner(mock, f"udpin://127.0.0.1:{port}") as runner:
@@ -121,9 +126,9 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
             def ready() -> bool:
                 cam = gcs.cameras.get(CAMERA_IDS)
                 last = app.records[-1] if app.records else None
-                return (cam is not None and cam.discovered and app.gimbal.flavour is not None
-                        and last is not None and last.truth_box is not None
-                        and last.t_us >= COMMAND_TIME_S * 1e6)
+                return (last is not None and last.truth_box is not None
+                        and last.t_us >= COMMAND_TIME_S * 1e6
+                        and cam is not None and cam.discovered and app.gimbal.flavour is not None)
 
             await runner.wait_until(ready, timeout_s=COMMAND_TIME_S + 5.0)
             last = app.records[-1]

@@ -1,43 +1,92 @@
-"""The runnable MAVLink camera component: frames → tracker → tracking status, gimbal, geolocation.
+"""The flight service: a camera driver → the tracker → MAVLink camera component, gimbal, geolocation,
+MQTT and recording.
 
-``CameraApp`` owns the asyncio side (one TaskGroup: MAVLink receive, a 100 Hz tick for heartbeats,
-streams and gimbal setpoints, and the frame loop) around the sans-IO parts of ``mav_bridge``. The
-tracker and the renderer run in a worker thread so the loop keeps answering commands. The service
-issue grows this into the full ``FlightService``.
+``FlightService(config, source)`` takes any :class:`~flightsvc.drivers.FrameSource` (events too
+when the driver has them: the tracker then gets ``Observation(t_us, frame, events)``). ``await
+svc.run(duration_s)`` — or ``async with svc: await svc.wait()`` — enters the source, waits for its
+first frame (the camera model comes from the source, the image size from that frame), then runs
+one ``asyncio.TaskGroup`` of named tasks:
+
+* ``frames``: one observation at a time from the source (the driver's own pump task fills a
+  latest-wins frame slot and a bounded event queue, so a slow tracker drops frames, counted,
+  and never grows memory); the tracker runs in the single ``perception`` worker thread, then
+  come tracking status, the gimbal step, geolocation, MQTT and the recorder;
+* ``mavlink-rx`` (commands, vehicle/gimbal telemetry in), ``mavlink-tick`` (heartbeats, the
+  275/276 streams, FOLLOW/LANDING_TARGET at 100 Hz) and ``gimbal`` (gimbal-manager setpoints)
+  when there is a link; ``mqtt`` with ``mqtt=``; ``health`` (a snapshot every second);
+* the recorder writes in its own thread behind a bounded queue (``record_dir=``).
+
+Nothing on the loop waits for perception or disk, so heartbeats and COMMAND_ACKs keep their
+timing whatever the tracker costs. Vehicle and gimbal telemetry is applied frame-synchronously:
+what has arrived when a frame is taken is the state its geolocation uses (not what arrives while
+the tracker works), on the frames' clock (``now + offset``, the offset fixed at the first
+frame), which is also the clock the recording's tlog is written on.
+
+The run ends when the source ends, when ``duration_s`` is up or when it is cancelled
+(SIGINT/SIGTERM in the CLI); every exit releases the gimbal and closes the recording readable.
+A driver failure ends it with that error; a failure on one frame (tracker, geometry) is logged
+with its traceback, counted in ``errors`` and the next frame goes on.
+
+Replays (``replay=``, :mod:`flightsvc.replay`): before each frame the recorded telemetry the
+flight had for it feeds the geolocation state (instead of the link's) and recorded track
+commands are re-issued, so an as-fast-as-possible replay reproduces the recorded tracker output
+and geolocation exactly.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
 import math
 import queue
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import AsyncGenerator, Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from types import TracebackType
+from typing import TYPE_CHECKING, Self, TypeVar
 
 import numpy as np
 
-from flightsvc.synthetic import SyntheticCamera, SyntheticShot, gimbal_attitude_from_state
+from flightsvc.drivers import (
+    CameraModel,
+    DriverError,
+    EventSource,
+    FrameSource,
+    GimbalFollower,
+    SourceStalledError,
+    camera_model_of,
+    event_role,
+    observations,
+    truth_of,
+)
+from flightsvc.errors import ConfigError
+from flightsvc.recording import CommandKind, RecordedCommand
+from flightsvc.replay import CommandOrigin, Playback, ReplayInputs
+from flightsvc.synthetic import gimbal_attitude_from_state
 from flightsvc.trackers import make_tracker
 from mav_bridge import (
     CameraComponent,
     CameraConfig,
     CameraIntrinsicsPx,
     Codec,
+    GeoFix,
     GeoStateCache,
     GeoStatusInput,
     GeoTracker,
     GimbalConfig,
     GimbalController,
     GimbalFlavour,
+    GimbalState,
     LinkKind,
     MavlinkTransport,
+    OperatorRequest,
     PidGains,
     SigningConfig,
     StopTrackingRequest,
@@ -51,7 +100,8 @@ from mav_bridge import (
     signing_timestamp,
 )
 from mav_bridge import TrackState as MavTrackState
-from mav_bridge.messages import MavCmd, MavMessage, command_long
+from mav_bridge.geo import quat_to_euler_zyx
+from mav_bridge.messages import MavCmd, MavMessage, as_gimbal_device_attitude_status, command_long
 from mav_bridge.targets import (
     LandingFlavour,
     TargetOutputs,
@@ -61,12 +111,12 @@ from mav_bridge.targets import (
 )
 from perception.boxes import clip_px, norm_to_px, px_to_norm, rect_norm_to_px
 from perception.tracking import Tracker
-from perception.types import BoxPx, Observation, TrackResult, TrackState
+from perception.types import BoxPx, Frame, Observation, TrackResult, TrackState
 
 if TYPE_CHECKING:
     from flightsvc.mqtt import MqttConfig, MqttPublisher
 
-__all__ = ["CameraApp", "ComponentConfig", "FrameRecord", "monotonic_us"]
+__all__ = ["CameraApp", "ComponentConfig", "FlightService", "FrameRecord", "FrameSink", "monotonic_us"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +124,8 @@ GIMBAL_DEVICE_ATTITUDE_STATUS_ID = 285
 DEFAULT_POINT_RADIUS_NORM = 0.05
 DEFAULT_OUTBOUND_SYSID = 1
 _OUTBOUND_KINDS = frozenset({LinkKind.UDP_OUT, LinkKind.TCP_OUT})
+
+T = TypeVar("T")
 
 
 def monotonic_us() -> int:
@@ -84,7 +136,8 @@ def monotonic_us() -> int:
 class ComponentConfig:
     """What ``flightsvc run`` configures; defaults work against the mock autopilot."""
 
-    mavlink_url: str = "udpout://127.0.0.1:14550"
+    mavlink_url: str | None = "udpout://127.0.0.1:14550"
+    """``None``: no MAVLink link at all (an offline replay)."""
     flavour: GimbalFlavour | None = None       # None: from the autopilot's heartbeat
     component_id: int = 100
     system_id: int | None = None               # None: learned from the autopilot's heartbeat
@@ -109,6 +162,16 @@ class ComponentConfig:
     """Hand gimbal control back when the target has been lost this long."""
     max_rate_rad_s: float = math.radians(50.0)
     """Slew limit: faster swings blur the view and move the target too far between frames."""
+    gimbal_control: bool = True
+    """Take and steer the gimbal while tracking (a replay turns it off: its video is recorded)."""
+    history_frames: int = 36_000
+    """:attr:`FlightService.records` keeps the last this many frames (30 min at 20 fps)."""
+    health_interval_s: float = 1.0
+    perception_threads: int | None = 1
+    """Intra-op threads of the tracker's numerical library (torch), set when a tracker that uses
+    it is built. One: the fusion tracker needs a few ms per frame, and more threads spinning
+    against the camera, recorder and event-simulator threads make it 50x slower on a loaded
+    2-core computer. ``None``: leave the library's default."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,168 +185,356 @@ class FrameRecord:
     track_box: tuple[float, float, float, float] | None
     state: TrackState
     gimbal_pitch_rad: float
+    """The attitude the frame was rendered from (synthetic), else the last one reported; NaN: none."""
     gimbal_yaw_rad: float
     process_ms: float
     geo_lat_lon: tuple[float, float] | None
 
 
+FrameSink = Callable[[Frame, FrameRecord], None]
+"""Sees every processed frame with its record, in order, in a worker thread (the demo's video)."""
+
+
+class _SourceEnded(Exception):  # noqa: N818 - a signal that ends the TaskGroup, not an error
+    """The frame source delivered its last frame."""
+
+
 @dataclass
 class _Track:
     tracker: Tracker | None = None
-    pending_box: BoxPx | None = None
+    pending: tuple[CommandKind, BoxPx | None] | None = None
+    """The last operator command since the previous frame; applied (and recorded) on the next."""
+    generation: int = 0
+    """Bumped by every command, so a tracker started before a stop is not installed after it."""
     mode_point: bool = False
     last: TrackResult | None = None
-    history: list[FrameRecord] = field(default_factory=list)
 
 
-class CameraApp:
-    """One camera component on one MAVLink link, fed by a synthetic camera."""
+@dataclass(frozen=True, slots=True, eq=False)
+class _Camera:
+    """The parts that need the camera model (built on the first frame)."""
 
-    def __init__(self, config: ComponentConfig, camera: SyntheticCamera, *,
-                 clock: Callable[[], int] = monotonic_us,
-                 frame_sink: Callable[[SyntheticShot, FrameRecord], None] | None = None,
-                 mqtt: MqttConfig | None = None, record_dir: Path | None = None) -> None:
-        """``frame_sink`` sees every processed frame with its record (in a worker thread, in order):
-        the demo writes its overlay video with it."""
-        self._frame_sink = frame_sink
-        self._mqtt_config = mqtt
-        self._mqtt: MqttPublisher | None = None
-        self._record_dir = record_dir
-        self._recorder: _RecorderThread | None = None
-        self._link: MavlinkTransport | None = None
-        link_cfg = parse_link_url(config.mavlink_url)
-        if config.system_id is None and link_cfg.kind in _OUTBOUND_KINDS:
+    model: CameraModel
+    component: CameraComponent
+    gimbal: GimbalController
+    shadow: CameraComponent | None
+    """Replays whose commands are in the tlog: a second component that reads them from it."""
+
+
+class FlightService:
+    """The tracking service on one frame source and (optionally) one MAVLink link."""
+
+    def __init__(self, config: ComponentConfig, source: FrameSource, *,
+                 replay: ReplayInputs | None = None,
+                 tracker_factory: Callable[[str], Tracker] = make_tracker,
+                 clock: Callable[[], int] = monotonic_us, frame_sink: FrameSink | None = None,
+                 mqtt: MqttConfig | None = None, record_dir: Path | None = None,
+                 record_info: Mapping[str, object] | None = None) -> None:
+        """``source`` is entered by :meth:`run`; ``replay`` feeds recorded telemetry and commands
+        (:mod:`flightsvc.replay`); ``record_dir`` records the flight (canonical format, with
+        ``record_info`` added to ``meta.json`` ``info``)."""
+        link_cfg = parse_link_url(config.mavlink_url) if config.mavlink_url is not None else None
+        if config.system_id is None and link_cfg is not None and link_cfg.kind in _OUTBOUND_KINDS:
             # On an outbound link nothing arrives until we send, so we cannot wait for the
             # autopilot's heartbeat to learn its sysid: announce ourselves as system 1.
             log.warning("no --sysid on outbound link %s: using system id 1", config.mavlink_url)
             config = dataclasses.replace(config, system_id=DEFAULT_OUTBOUND_SYSID)
         self.config = config
         self.link_config = link_cfg
-        self.camera = camera
+        self.source = source
+        self.events: EventSource | None = event_role(source)
+        self._replay = replay
+        self._replay_codec = Codec(255, 190)  # decodes recorded telemetry; never sends
+        self._tracker_factory = tracker_factory
         self._clock = clock
-        cam_cfg = CameraConfig(component_id=config.component_id, system_id=config.system_id,
-                               resolution_h_px=camera.width, resolution_v_px=camera.height,
-                               gimbal_device_id=1, allowed_system_ids=config.allowed_system_ids)
-        self.component = CameraComponent(cam_cfg)
-        k = camera.scene.intrinsics
-        self.intrinsics = CameraIntrinsicsPx(k.fx_px, k.fy_px, k.cx_px, k.cy_px,
-                                             camera.width, camera.height)
-        self.gimbal = GimbalController(GimbalConfig(
-            component_id=config.component_id, system_id=config.system_id, flavour=config.flavour,
-            hfov_rad=self.intrinsics.hfov_rad, vfov_rad=self.intrinsics.vfov_rad,
-            rate_hz=config.gimbal_rate_hz, yaw=config.gains, pitch=config.gains,
-            max_rate_rad_s=config.max_rate_rad_s,
-        ))
-        self.geo_state = GeoStateCache()
-        self.geo_tracker = GeoTracker()
+        self._frame_sink = frame_sink
+        self._mqtt_config = mqtt
+        self._mqtt: MqttPublisher | None = None
+        self._record_dir = record_dir
+        self._record_info = dict(record_info or {})
+        self._recorder: _RecorderThread | None = None
+        self._link: MavlinkTransport | None = None
+        self._perception: ThreadPoolExecutor | None = None
         signing = (SigningConfig(config.signing_key, initial_timestamp=signing_timestamp(time.time()))
                    if config.signing_key is not None else None)
         self.codec = Codec(config.system_id or DEFAULT_OUTBOUND_SYSID, config.component_id,
                            signing=signing)
-        self._lost_since_us: int | None = None
-        self._last_geo: GeoStatusInput | None = None
+        self.geo_state = GeoStateCache()
+        """Vehicle/gimbal state as of the frame being processed (times on the frames' clock)."""
+        self._telemetry_in: collections.deque[tuple[int, MavMessage]] = collections.deque(maxlen=4096)
+        """Received since the last frame was taken: (frames'-clock time, message)."""
+        self.geo_tracker = GeoTracker()
         self.targets = TargetOutputs(TargetOutputsConfig(component_id=config.component_id))
         self._targets_ready = False
+        self._camera: _Camera | None = None
         self._track = _Track()
-        self._t0_us: int | None = None
+        self._history: collections.deque[FrameRecord] = collections.deque(maxlen=config.history_frames)
+        self._lost_since_us: int | None = None
+        self._last_geo: GeoStatusInput | None = None
         self._asked_gimbal_rate = False
+        self._frame_offset_us = 0
+        self._started: asyncio.Event | None = None
+        self._ready = False
+        self._runner: asyncio.Task[None] | None = None
         self.errors = 0
+        self.last_health: dict[str, object] | None = None
+
+    # ------------------------------------------------------------------ what tests and tools read
 
     @property
     def records(self) -> list[FrameRecord]:
-        return self._track.history
+        return list(self._history)
 
-    # ------------------------------------------------------------------ running
+    def _parts(self) -> _Camera:
+        if self._camera is None:
+            raise RuntimeError("the service has not received its first frame yet")
+        return self._camera
 
-    async def run(self, duration_s: float | None = None) -> None:
-        """Run until ``duration_s`` has passed (or forever), then release the gimbal and return.
+    @property
+    def started(self) -> bool:
+        """True once the first frame is in and the link and recorder are open (until the end)."""
+        return self._ready
 
-        With ``mqtt`` the tracks are published and ``.../cmd`` start/stop commands obeyed; with
-        ``record_dir`` frames, tracker output and all MAVLink traffic are recorded (canonical
-        format, flushed as it goes). A broker that is down never stops tracking or MAVLink.
-        """
-        async with contextlib.AsyncExitStack() as stack:
-            link = await stack.enter_async_context(open_transport(self.link_config, self.codec))
-            self._link = link
-            if self._record_dir is not None:
-                self._recorder = _RecorderThread(self._record_dir, self.camera)
-                stack.callback(self._recorder.close)
-            self._t0_us = self._clock()
-            try:
-                async with asyncio.timeout(duration_s):
-                    async with asyncio.TaskGroup() as tg:
-                        tg.create_task(self._rx_loop(link), name="mavlink-rx")
-                        tg.create_task(self._tick_loop(link), name="mavlink-tick")
-                        tg.create_task(self._frame_loop(link), name="frames")
-                        if self._mqtt_config is not None:
-                            tg.create_task(self._mqtt_loop(link), name="mqtt")
-            except TimeoutError:
-                pass
-            finally:
-                self._send(link, self.gimbal.stop(self._clock()), self.gimbal.source)
+    @property
+    def model(self) -> CameraModel:
+        return self._parts().model
 
-    async def _mqtt_loop(self, link: MavlinkTransport) -> None:
-        from flightsvc.mqtt import MqttPublisher, StopCommand, TrackCommand
+    @property
+    def intrinsics(self) -> CameraIntrinsicsPx:
+        return self._parts().model.intrinsics
 
-        assert self._mqtt_config is not None
-        async with MqttPublisher(self._mqtt_config, health_source=self.health) as pub:
-            self._mqtt = pub
-            try:
-                async for cmd in pub.commands():
-                    now = self._clock()
-                    if isinstance(cmd, TrackCommand):
-                        w, h = self.camera.width, self.camera.height
-                        self._start_track(norm_to_px(cmd.box_norm, w, h), point=False, now_us=now,
-                                          link=link)
-                    elif isinstance(cmd, StopCommand):
-                        log.info("stop tracking (MQTT)")
-                        self._stop_track(now, link)
-            finally:
-                self._mqtt = None
+    @property
+    def component(self) -> CameraComponent:
+        return self._parts().component
+
+    @property
+    def gimbal(self) -> GimbalController:
+        return self._parts().gimbal
+
+    def component_geo(self) -> GeoStatusInput | None:
+        """The latest target geolocation sent in CAMERA_TRACKING_GEO_STATUS (None when unknown)."""
+        return self._last_geo
 
     def health(self) -> dict[str, object]:
-        """The 1 Hz health message: tracker state, frame timing, link and drop counters."""
-        recs = self._track.history[-40:]
+        """The health message: tracker state, frame timing, source/link/recorder drop counters."""
+        recs = list(self._history)[-40:]
         last = self._track.last
+        cam = self._camera
+        src = self.source.stats
         return {
             "state": (last.state.value if last is not None else TrackState.IDLE.value),
-            "frames": len(self._track.history),
+            "frames": len(self._history),
             "process_ms_p50": float(np.median([r.process_ms for r in recs])) if recs else None,
             "frame_errors": self.errors,
+            "source": {"name": self.source.name, "frames_received": src.frames_received,
+                       "frames_dropped": src.frames_dropped,
+                       "event_packets_dropped": src.event_packets_dropped,
+                       "events_dropped": src.events_dropped},
             "mavlink": {"decoded": self.codec.stats.decoded, "bad_crc": self.codec.stats.bad_crc,
                         "garbage_bytes": self.codec.stats.garbage_bytes,
                         "unsigned_refused": self.codec.stats.unsigned_refused,
-                        "autopilot_seen": self.component.autopilot is not None},
-            "gimbal": {"state": self.gimbal.state.name, "setpoints": self.gimbal.stats.setpoints_sent},
+                        "autopilot_seen": cam is not None and cam.component.autopilot is not None},
+            "gimbal": ({"state": cam.gimbal.state.name, "setpoints": cam.gimbal.stats.setpoints_sent}
+                       if cam is not None else None),
             "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
         }
 
-    def _send(self, link: MavlinkTransport, msgs: list[MavMessage],
-              source: tuple[int, int] | None) -> None:
+    # ------------------------------------------------------------------ running
+
+    async def __aenter__(self) -> Self:
+        """Start :meth:`run` in a task and return once the first frame is in (or it failed)."""
+        self._started = asyncio.Event()
+        self._runner = asyncio.create_task(self.run(), name="flight-service")
+        started = asyncio.create_task(self._started.wait(), name="flight-service-started")
+        try:
+            await asyncio.wait({self._runner, started}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            started.cancel()
+        if self._runner.done():
+            self._runner.result()  # raises what stopped it before the first frame
+        return self
+
+    async def wait(self) -> None:
+        """Until the service ends by itself (its source ended) or fails."""
+        if self._runner is None:
+            raise RuntimeError("use 'async with' first")
+        await asyncio.shield(self._runner)
+
+    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        runner, self._runner = self._runner, None
+        if runner is None:
+            return
+        runner.cancel()
+        try:
+            await runner
+        except asyncio.CancelledError:
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                raise
+
+    async def run(self, duration_s: float | None = None) -> None:
+        """Run until the source ends, ``duration_s`` has passed, or cancellation; then release the
+        gimbal and close the recording. Driver failures raise (``DriverError``...)."""
+        deadline = asyncio.timeout(duration_s)
+        try:
+            async with deadline:
+                await self._run()
+        except TimeoutError:
+            if not deadline.expired():
+                raise
+
+    async def _run(self) -> None:
+        async with contextlib.AsyncExitStack() as stack:
+            await stack.enter_async_context(self.source)
+            obs_iter = observations(self.source, self.events)
+            stack.push_async_callback(obs_iter.aclose)
+            first = await self._next(obs_iter)
+            if first is None:
+                log.warning("source %s delivered no frame", self.source.name)
+                return
+            first_us = self._clock()
+            self._frame_offset_us = first.t_us - first_us
+            self._camera = self._build_camera(first)
+            self._perception = ThreadPoolExecutor(1, thread_name_prefix="perception")
+            stack.callback(self._perception.shutdown, wait=False, cancel_futures=True)
+            # load the tracker's libraries and weights now, not on the operator's first command
+            self._perception.submit(self._build_tracker)
+            if self.link_config is not None:
+                self._link = await stack.enter_async_context(open_transport(self.link_config,
+                                                                             self.codec))
+            if self._record_dir is not None:
+                info = {"source": self.source.name, "tracker": self.config.tracker,
+                        **self._record_info}
+                try:
+                    self._recorder = _RecorderThread(
+                        self._record_dir, self.model,
+                        self.events.sensor_size if self.events else None, info)
+                except OSError as exc:  # a directory that holds a recording, or is not writable
+                    raise ConfigError("record.dir", f"cannot record to {self._record_dir}: "
+                                                    f"{exc}") from None
+                stack.callback(self._recorder.close)
+            stack.callback(self._release_gimbal)
+            playback = Playback(self._replay) if self._replay is not None else None
+            log.info("%s camera %dx%d (hfov %.1f deg, %g fps)%s", self.source.name,
+                     self.model.width_px, self.model.height_px,
+                     math.degrees(self.intrinsics.hfov_rad), self.model.fps,
+                     ", with events" if self.events else "")
+            self._ready = True
+            if self._started is not None:
+                self._started.set()
+            try:
+                await self._serve(obs_iter, first, playback)
+            finally:
+                self._ready = False
+
+    async def _next(self, obs_iter: AsyncGenerator[Observation, None]) -> Observation | None:
+        try:
+            return await anext(obs_iter, None)
+        except SourceStalledError as exc:
+            raise DriverError(self.source.name, str(exc)) from None
+
+    async def _serve(self, obs_iter: AsyncGenerator[Observation, None], first: Observation,
+                     playback: Playback | None) -> None:
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._frame_loop(obs_iter, first, playback), name="frames")
+                if self._link is not None:
+                    tg.create_task(self._rx_loop(self._link), name="mavlink-rx")
+                    tg.create_task(self._tick_loop(self._link), name="mavlink-tick")
+                    tg.create_task(self._gimbal_loop(self._link), name="gimbal")
+                if self._mqtt_config is not None:
+                    tg.create_task(self._mqtt_loop(), name="mqtt")
+                tg.create_task(self._health_loop(), name="health")
+        except ExceptionGroup as group:
+            _, rest = group.split(_SourceEnded)
+            if rest is None:
+                log.info("source %s ended after %d frames", self.source.name,
+                         self.source.stats.frames_received)
+                return
+            leaves = _leaves(rest)
+            if len(leaves) == 1:
+                raise leaves[0] from None
+            raise rest from None
+
+    def _build_camera(self, first: Observation) -> _Camera:
+        assert first.frame is not None  # observations() always carries the frame
+        model = camera_model_of(self.source, first.frame)
+        cfg, k = self.config, model.intrinsics
+        component = CameraComponent(CameraConfig(
+            component_id=cfg.component_id, system_id=cfg.system_id, resolution_h_px=k.width,
+            resolution_v_px=k.height, gimbal_device_id=1, allowed_system_ids=cfg.allowed_system_ids))
+        gimbal = GimbalController(GimbalConfig(
+            component_id=cfg.component_id, system_id=cfg.system_id, flavour=cfg.flavour,
+            hfov_rad=k.hfov_rad, vfov_rad=k.vfov_rad, rate_hz=cfg.gimbal_rate_hz, yaw=cfg.gains,
+            pitch=cfg.gains, max_rate_rad_s=cfg.max_rate_rad_s,
+        ))
+        shadow = None
+        if self._replay is not None and self._replay.origin is CommandOrigin.TLOG:
+            shadow = CameraComponent(CameraConfig(component_id=cfg.component_id,
+                                                  resolution_h_px=k.width, resolution_v_px=k.height))
+        return _Camera(model, component, gimbal, shadow)
+
+    # ------------------------------------------------------------------ MAVLink
+
+    def _frame_time_us(self, now_us: int) -> int:
+        """``now_us`` (our clock) on the frames' clock, as the recording keeps its telemetry."""
+        return max(0, now_us + self._frame_offset_us)
+
+    def _send(self, msgs: list[MavMessage], source: tuple[int, int] | None) -> None:
+        link = self._link
+        if link is None:
+            return
         for msg in msgs:
             link.send(msg, source=source)
-            if self._recorder is not None:
-                self._recorder.mavlink(self._clock(), msg)
+            self._record_mavlink(msg)
+
+    def _send_gimbal(self, msgs: list[MavMessage]) -> None:
+        if self.config.gimbal_control:
+            self._send(msgs, self.gimbal.source)
+
+    def _record_mavlink(self, msg: MavMessage, t_us: int | None = None) -> None:
+        """Live link traffic into the recording at ``t_us`` (frames' clock; default now). A
+        replay records the replayed telemetry instead."""
+        if self._recorder is not None and self._replay is None:
+            self._recorder.mavlink(t_us if t_us is not None else self._frame_time_us(self._clock()),
+                                   msg)
+
+    def _release_gimbal(self) -> None:
+        if self._camera is not None:
+            self._send_gimbal(self.gimbal.stop(self._clock()))
 
     async def _rx_loop(self, link: MavlinkTransport) -> None:
+        follower = self.source if isinstance(self.source, GimbalFollower) else None
         while True:
             msg = await link.recv()
             now = self._clock()
-            if self._recorder is not None:
-                self._recorder.mavlink(now, msg)
-            self._send(link, self.component.handle(msg, now), self.component.source)
-            self._send(link, self.gimbal.handle(msg, now), self.gimbal.source)
-            self.geo_state.handle(msg, now)
-            self._take_requests(now, link)
+            frame_us = self._frame_time_us(now)
+            self._record_mavlink(msg, frame_us)
+            self._send(self.component.handle(msg, now), self.component.source)
+            self._send_gimbal(self.gimbal.handle(msg, now))
+            if self._replay is None:  # a replay's vehicle and gimbal are the recorded ones
+                self._telemetry_in.append((frame_us, msg))
+                status = as_gimbal_device_attitude_status(msg) if follower is not None else None
+                if follower is not None and status is not None:
+                    g = GimbalState.from_message(status, now)
+                    if g.valid:
+                        follower.set_gimbal(gimbal_attitude_from_state(g))
+            self._apply_requests(self.component.drain_requests(), now)
 
     async def _tick_loop(self, link: MavlinkTransport) -> None:
         while True:
             now = self._clock()
-            self._send(link, self.component.poll(now), self.component.source)
-            self._send(link, self.gimbal.poll(now), self.gimbal.source)
+            self._send(self.component.poll(now), self.component.source)
             self._maybe_configure_targets()
             for msg, source in self.targets.poll(now):
                 link.send(msg, source=source)
+                self._record_mavlink(msg)
+            await asyncio.sleep(self.config.tick_s)
+
+    async def _gimbal_loop(self, link: MavlinkTransport) -> None:
+        while True:
+            self._send_gimbal(self.gimbal.poll(self._clock()))
             self._maybe_ask_gimbal_rate(link)
             await asyncio.sleep(self.config.tick_s)
 
@@ -309,124 +560,225 @@ class CameraApp:
                  cfg.follow_target_sysid, cfg.landing_target, flavour.name)
 
     def _maybe_ask_gimbal_rate(self, link: MavlinkTransport) -> None:
+        """Ask the autopilot for GIMBAL_DEVICE_ATTITUDE_STATUS at the rate rendering/geo need."""
         hb = self.component.autopilot
         src = self.component.source
-        if self._asked_gimbal_rate or hb is None or src is None:
+        if self._asked_gimbal_rate or self._replay is not None or hb is None or src is None:
             return
         self._asked_gimbal_rate = True
-        link.send(command_long(
+        msg = command_long(
             target_system=hb.src_system, target_component=hb.src_component,
             command=MavCmd.SET_MESSAGE_INTERVAL,
             params=(GIMBAL_DEVICE_ATTITUDE_STATUS_ID, self.config.gimbal_status_interval_us),
-        ), source=src)
+        )
+        link.send(msg, source=src)
+        self._record_mavlink(msg)
 
-    def _take_requests(self, now_us: int, link: MavlinkTransport) -> None:
-        w, h = self.camera.width, self.camera.height
-        for req in self.component.drain_requests():
+    async def _mqtt_loop(self) -> None:
+        from flightsvc.mqtt import MqttPublisher, StopCommand, TrackCommand
+
+        assert self._mqtt_config is not None
+        async with MqttPublisher(self._mqtt_config, health_source=self.health) as pub:
+            self._mqtt = pub
+            try:
+                async for cmd in pub.commands():
+                    now = self._clock()
+                    if isinstance(cmd, TrackCommand):
+                        k = self.intrinsics
+                        self._start_track(norm_to_px(cmd.box_norm, k.width, k.height), point=False,
+                                          now_us=now)
+                    elif isinstance(cmd, StopCommand):
+                        log.info("stop tracking (MQTT)")
+                        self._stop_track(now)
+            finally:
+                self._mqtt = None
+
+    async def _health_loop(self) -> None:
+        last = (0, 0, 0)
+        while True:
+            await asyncio.sleep(self.config.health_interval_s)
+            self.last_health = self.health()
+            stats = self.source.stats
+            recorder = self._recorder.dropped if self._recorder is not None else 0
+            now = (stats.frames_dropped, stats.events_dropped, recorder)
+            if now[1] > last[1] or now[2] > last[2]:
+                log.warning("dropped in the last %.0f s: %d events (event queue full), %d recorder "
+                            "items (disk too slow)", self.config.health_interval_s,
+                            now[1] - last[1], now[2] - last[2])
+            if now[0] > last[0]:
+                log.debug("%d frames dropped (tracker slower than the camera)", now[0] - last[0])
+            last = now
+
+    # ------------------------------------------------------------------ operator commands
+
+    def _apply_requests(self, requests: list[OperatorRequest], now_us: int) -> None:
+        k = self.intrinsics
+        w, h = k.width, k.height
+        for req in requests:
             if isinstance(req, TrackRectangleRequest):
                 box = rect_norm_to_px(req.top_left_x, req.top_left_y, req.bottom_right_x,
                                       req.bottom_right_y, w, h)
-                self._start_track(box, point=False, now_us=now_us, link=link)
+                self._start_track(box, point=False, now_us=now_us)
             elif isinstance(req, TrackPointRequest):
                 r = (req.radius if req.radius is not None else DEFAULT_POINT_RADIUS_NORM) * w
                 box = BoxPx(req.x * w - r, req.y * h - r, 2 * r, 2 * r)
-                self._start_track(clip_px(box, w, h) or box, point=True, now_us=now_us, link=link)
+                self._start_track(clip_px(box, w, h) or box, point=True, now_us=now_us)
             elif isinstance(req, StopTrackingRequest):
                 log.info("stop tracking (from %s)", req.source)
-                self._stop_track(now_us, link)
+                self._stop_track(now_us)
 
-    def _stop_track(self, now_us: int, link: MavlinkTransport) -> None:
-        self._track.tracker = None
-        self._track.pending_box = None
-        self._track.last = None
+    def _stop_track(self, now_us: int) -> None:
+        tr = self._track
+        tr.tracker = None
+        tr.pending = (CommandKind.STOP, None)
+        tr.generation += 1
+        tr.last = None
         self.component.update_track(TrackStatusInput(now_us, MavTrackState.IDLE))
         self.geo_tracker.reset()
         self._last_geo = None
         self.component.update_geo(None)
         self.targets.clear()
-        self._send(link, self.gimbal.stop(now_us), self.gimbal.source)
+        self._send_gimbal(self.gimbal.stop(now_us))
 
-    def _start_track(self, box: BoxPx, *, point: bool, now_us: int, link: MavlinkTransport) -> None:
+    def _start_track(self, box: BoxPx, *, point: bool, now_us: int) -> None:
         log.info("track %s %s", "point" if point else "rectangle", box)
-        self._track.pending_box = box
-        self._track.mode_point = point
+        tr = self._track
+        tr.pending = (CommandKind.POINT if point else CommandKind.RECTANGLE, box)
+        tr.generation += 1
+        tr.mode_point = point
         self.geo_tracker.reset()
         # Report the requested target as ACTIVE at once: the tracker starts on the next frame, and a
         # ground station should not see IDLE right after its command was accepted.
         self.component.update_track(self._track_status(now_us, MavTrackState.ACTIVE, box))
-        self._send(link, self.gimbal.start(now_us), self.gimbal.source)
+        self._send_gimbal(self.gimbal.start(now_us))
 
-    async def _frame_loop(self, link: MavlinkTransport) -> None:
-        period_us = 1e6 / self.camera.spec.fps
-        next_due = float(self._clock())
-        while True:
-            now = self._clock()
-            if now < next_due:
-                await asyncio.sleep((next_due - now) / 1e6)
-            next_due += period_us
+    def _take_command(self, t_us: int) -> RecordedCommand | None:
+        pending, self._track.pending = self._track.pending, None
+        return RecordedCommand(t_us, *pending) if pending is not None else None
+
+    def _take_telemetry(self, t_us: int, now_us: int, playback: Playback | None) -> int:
+        """Bring the vehicle/gimbal state up to the frame at ``t_us`` taken at ``now_us``; returns
+        the frames'-clock time the state is as of. Live: what has arrived; replay: the recorded
+        telemetry up to the time the flight had it for that frame, then its commands."""
+        if playback is None:
+            while self._telemetry_in:
+                frame_us, msg = self._telemetry_in.popleft()
+                self.geo_state.handle(msg, frame_us)
+            return self._frame_time_us(now_us)
+        state_us = playback.state_time(t_us)
+        shadow = self._parts().shadow
+        for rec in playback.telemetry_until(state_us):
+            for msg in self._replay_codec.feed(rec.data, datagram=True):
+                self.geo_state.handle(msg, rec.t_us)
+                if shadow is not None:
+                    shadow.handle(msg, rec.t_us)
+            if shadow is not None:
+                self._apply_requests(shadow.drain_requests(), now_us)
+            if self._recorder is not None:
+                self._recorder.mavlink_bytes(rec.t_us, rec.data)
+        for cmd in playback.commands_until(t_us):
+            if cmd.box is None:
+                self._stop_track(now_us)
+            else:
+                self._start_track(cmd.box, point=cmd.kind is CommandKind.POINT, now_us=now_us)
+        return state_us
+
+    # ------------------------------------------------------------------ frames
+
+    async def _frame_loop(self, obs_iter: AsyncGenerator[Observation, None], first: Observation,
+                          playback: Playback | None) -> None:
+        obs: Observation | None = first
+        while obs is not None:
+            t0 = self._clock()
+            state_us = self._take_telemetry(obs.t_us, t0, playback)
             try:
-                await self._process_frame(link)
-            except (ValueError, RuntimeError):  # a tracker or geometry failure must not stop the loop
+                await self._process(obs, t0, state_us)
+            except Exception:  # the per-frame boundary: one bad frame must not stop the service
                 self.errors += 1
-                log.exception("frame processing failed")
+                log.exception("processing the frame at %d us failed", obs.t_us)
+            obs = await self._next(obs_iter)
+        raise _SourceEnded
 
-    async def _process_frame(self, link: MavlinkTransport) -> None:
-        t0 = self._clock()
-        assert self._t0_us is not None
-        g_state = self.geo_state.gimbal()
-        attitude = gimbal_attitude_from_state(g_state) if g_state is not None and g_state.valid else None
-        shot = await asyncio.to_thread(self.camera.capture, t0 - self._t0_us, attitude)
-        obs = Observation(shot.frame.t_us, shot.frame)
+    def _build_tracker(self) -> Tracker:
+        """Perception thread: a fresh tracker (the first one imports torch and loads weights: a
+        second or more, so the service builds one at start to have that done)."""
+        tracker = self._tracker_factory(self.config.tracker)
+        torch = sys.modules.get("torch")
+        if torch is not None and self.config.perception_threads is not None:
+            torch.set_num_threads(self.config.perception_threads)
+        return tracker
+
+    async def _perceive(self, fn: Callable[..., T], *args: object) -> T:
+        """Run ``fn(*args)`` in the perception worker thread."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._perception, fn, *args)
+
+    async def _process(self, obs: Observation, t0: int, state_us: int) -> None:
+        assert obs.frame is not None
         tr = self._track
+        command = self._take_command(obs.t_us)
         result: TrackResult | None = None
-        if tr.pending_box is not None:
-            box, tr.pending_box = tr.pending_box, None
-            tracker = make_tracker(self.config.tracker)
-            await asyncio.to_thread(tracker.initialize, obs, box)
-            tr.tracker = tracker
-            result = TrackResult(obs.t_us, box, 1.0, TrackState.TRACKING)
+        if command is not None and command.box is not None:
+            generation = tr.generation
+            tracker = await self._perceive(self._build_tracker)
+            await self._perceive(tracker.initialize, obs, command.box)
+            if tr.generation == generation:  # no stop/new target while it was starting
+                tr.tracker = tracker
+            result = TrackResult(obs.t_us, command.box, 1.0, TrackState.TRACKING)
         elif tr.tracker is not None:
-            result = await asyncio.to_thread(tr.tracker.update, obs)
+            result = await self._perceive(tr.tracker.update, obs)
         now = self._clock()
         tr.last = result
-        geo_ll = self._publish(result, now, link)
+        fix = self._publish(result, now, state_us, t0)
+        truth = truth_of(self.source, obs.t_us)
+        pitch_yaw = truth.gimbal_pitch_yaw_rad if truth is not None else None
+        if pitch_yaw is None:
+            g = self.geo_state.gimbal()
+            pitch_yaw = (quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid
+                         else (math.nan, math.nan))
         record = FrameRecord(
-            t_us=obs.t_us, truth_box=shot.truth.box.as_tuple() if shot.truth.box else None,
-            truth_centre_px=shot.truth.centre_px, truth_offset_ned_m=shot.target_offset_ned_m,
+            t_us=obs.t_us,
+            truth_box=truth.box.as_tuple() if truth is not None and truth.box else None,
+            truth_centre_px=truth.centre_px if truth is not None else None,
+            truth_offset_ned_m=truth.target_offset_ned_m if truth is not None else None,
             track_box=result.box.as_tuple() if result is not None and result.box else None,
             state=result.state if result is not None else TrackState.IDLE,
-            gimbal_pitch_rad=shot.gimbal.pitch_rad, gimbal_yaw_rad=shot.gimbal.yaw_rad,
-            process_ms=(now - t0) / 1e3, geo_lat_lon=geo_ll,
+            gimbal_pitch_rad=pitch_yaw[0], gimbal_yaw_rad=pitch_yaw[1],
+            process_ms=(now - t0) / 1e3,
+            geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None,
         )
-        tr.history.append(record)
+        self._history.append(record)
         if self._mqtt is not None and result is not None:
-            self._mqtt.publish_track(result, self.camera.width, self.camera.height,
+            self._mqtt.publish_track(result, self.model.width_px, self.model.height_px,
                                      self.component_geo())
         if self._recorder is not None:
-            self._recorder.frame(shot, result)
+            self._recorder.frame(_FrameItem(
+                obs, truth.box if truth is not None else None, result, command, state_us,
+                (fix.lat_deg, fix.lon_deg, fix.alt_amsl_m) if fix is not None else None))
         if self._frame_sink is not None:
-            await asyncio.to_thread(self._frame_sink, shot, record)
+            await asyncio.to_thread(self._frame_sink, obs.frame, record)
 
     def _track_status(self, now_us: int, state: MavTrackState, box: BoxPx) -> TrackStatusInput:
         """CAMERA_TRACKING_IMAGE_STATUS input for ``box`` (clipped, normalised; POINT mode reports
         the box centre and half its width as the radius)."""
-        w, h = self.camera.width, self.camera.height
+        w, h = self.model.width_px, self.model.height_px
         x, y, bw, bh = px_to_norm(clip_px(box, w, h) or box, w, h).as_tuple()
         if self._track.mode_point:
             return TrackStatusInput(now_us, state, (x, y, bw, bh), mode=TrackingMode.POINT,
                                     point_norm=(x + bw / 2, y + bh / 2), radius_norm=bw / 2)
         return TrackStatusInput(now_us, state, (x, y, bw, bh))
 
-    def component_geo(self) -> GeoStatusInput | None:
-        """The latest target geolocation sent in CAMERA_TRACKING_GEO_STATUS (None when unknown)."""
-        return self._last_geo
+    def _publish(self, result: TrackResult | None, now_us: int, state_us: int,
+                 taken_us: int) -> GeoFix | None:
+        """Tracker result → tracking status, gimbal step and geolocation; returns the geo fix.
 
-    def _publish(self, result: TrackResult | None, now_us: int,
-                 link: MavlinkTransport) -> tuple[float, float] | None:
-        """Tracker result → tracking status, gimbal step and geolocation; returns the geo fix."""
+        ``now_us`` is our clock (status, gimbal, outputs); ``state_us`` the frames'-clock time the
+        vehicle and gimbal state is as of (:meth:`_take_telemetry`), which is when the frame was
+        taken, ``taken_us``, on our clock: geolocation runs on the former (so a replay repeats it
+        exactly), what goes out is stamped with the latter."""
         if result is None or self._track.tracker is None:
             return None
-        w, h = self.camera.width, self.camera.height
+        k = self.intrinsics
         box = result.box
         if box is None or result.state is TrackState.LOST:
             self.component.update_track(TrackStatusInput(now_us, MavTrackState.ERROR))
@@ -436,36 +788,36 @@ class CameraApp:
                 self._lost_since_us = now_us
             if now_us - self._lost_since_us > self.config.release_after_lost_s * 1e6:
                 release = self.gimbal.stop(now_us)  # idempotent: empty once released
-                if release:
+                if release and self.config.gimbal_control:
                     log.info("target lost for %.1f s: releasing the gimbal",
                              self.config.release_after_lost_s)
-                self._send(link, release, self.gimbal.source)
+                self._send_gimbal(release)
             else:
-                self._send(link, self.gimbal.step(math.nan, math.nan, now_us, False),
-                           self.gimbal.source)
+                self._send_gimbal(self.gimbal.step(math.nan, math.nan, now_us, False))
             return None
         self._lost_since_us = None
         state = MavTrackState.COASTING if result.state is TrackState.COASTING else MavTrackState.ACTIVE
         u = box.x + (box.w - 1) / 2.0
         v = box.y + (box.h - 1) / 2.0
         self.component.update_track(self._track_status(now_us, state, box))
-        ex = (u - self.intrinsics.cx) / w
-        ey = (v - self.intrinsics.cy) / h
+        ex = (u - k.cx) / k.width
+        ey = (v - k.cy) / k.height
         # A coasting box is held, not predicted: steering on it would chase a stale position.
-        self._send(link, self.gimbal.step(ex, ey, now_us, state is MavTrackState.ACTIVE),
-                   self.gimbal.source)
+        self._send_gimbal(self.gimbal.step(ex, ey, now_us, state is MavTrackState.ACTIVE))
         terrain = (self.config.terrain_alt_amsl_m if self.config.terrain_alt_amsl_m is not None
                    else self.geo_state.home_alt_amsl_m())
         if terrain is None:
             return None
         vehicle, gimbal_state = self.geo_state.vehicle(), self.geo_state.gimbal()
-        fix = geolocate(u, v, self.intrinsics, vehicle, gimbal_state, terrain, now_us)
+        fix = geolocate(u, v, k, vehicle, gimbal_state, terrain, state_us)
         geo_status = self.geo_tracker.update(fix)
+        if geo_status is not None:
+            geo_status = dataclasses.replace(geo_status, t_us=taken_us)
         self._last_geo = geo_status
         self.component.update_geo(geo_status)
         self.targets.update_geo(geo_status, now_us)
-        angles = (landing_angles_from_pixel(u, v, self.intrinsics, vehicle, gimbal_state,
-                                            box_w_px=box.w, box_h_px=box.h, now_us=now_us)
+        angles = (landing_angles_from_pixel(u, v, k, vehicle, gimbal_state,
+                                            box_w_px=box.w, box_h_px=box.h, now_us=state_us)
                   if vehicle is not None else None)
         if angles is None:
             self.targets.update_angles(math.nan, math.nan, math.nan, math.nan, math.nan, now_us)
@@ -473,8 +825,38 @@ class CameraApp:
             self.targets.update_angles(angles.angle_x_rad, angles.angle_y_rad,
                                        fix.slant_range_m if fix is not None else math.nan,
                                        angles.size_x_rad, angles.size_y_rad, now_us)
-        return (fix.lat_deg, fix.lon_deg) if fix is not None else None
+        return fix
 
+
+CameraApp = FlightService
+"""The earlier name of :class:`FlightService`."""
+
+
+def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _FrameItem:
+    """One processed frame for the recorder: observation, truth, tracker output, the command
+    that took effect on it, and the target's geolocation (lat, lon, alt) from the state at
+    ``state_us``."""
+
+    obs: Observation
+    truth: BoxPx | None
+    result: TrackResult | None
+    command: RecordedCommand | None
+    state_us: int
+    geo: tuple[float, float, float] | None
+
+
+@dataclass(frozen=True, slots=True)
+class _MavItem:
+    t_us: int
+    data: bytes
 
 
 class _RecorderThread:
@@ -482,49 +864,60 @@ class _RecorderThread:
     so PNG encoding and file flushes never delay heartbeats or ACKs. A full queue (disk too slow)
     drops the newest item and counts it; :meth:`close` drains what is queued."""
 
-    def __init__(self, directory: Path, camera: SyntheticCamera, *, queue_size: int = 2000) -> None:
+    def __init__(self, directory: Path, model: CameraModel, event_sensor: tuple[int, int] | None,
+                 info: Mapping[str, object], *, queue_size: int = 2000) -> None:
         from flightsvc.io.sequence import CameraInfo
         from flightsvc.recording import Recorder
 
-        k = camera.scene.intrinsics
-        self._rec = Recorder(directory, width=camera.width, height=camera.height,
-                             modality=camera.spec.modality, fps=camera.spec.fps,
-                             camera=CameraInfo(k.fx_px, k.fy_px, k.cx_px, k.cy_px),
-                             info={"source": "synthetic", "scene": camera.spec.name})
+        k = model.intrinsics
+        self._rec = Recorder(directory, width=k.width, height=k.height, modality=model.modality,
+                             fps=model.fps, event_sensor=event_sensor,
+                             camera=CameraInfo(k.fx, k.fy, k.cx, k.cy), info=info)
         self._rec.open()
-        self._q: queue.Queue[tuple[str, object, object] | None] = queue.Queue(queue_size)
+        self._q: queue.Queue[_FrameItem | _MavItem | None] = queue.Queue(queue_size)
         self.dropped = 0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 
-    def _put(self, item: tuple[str, object, object]) -> None:
+    def _put(self, item: _FrameItem | _MavItem) -> None:
         try:
             self._q.put_nowait(item)
         except queue.Full:
             self.dropped += 1
 
-    def frame(self, shot: SyntheticShot, result: TrackResult | None) -> None:
-        self._put(("frame", shot, result))
+    def frame(self, item: _FrameItem) -> None:
+        self._put(item)
 
     def mavlink(self, t_us: int, msg: MavMessage) -> None:
         buf = msg.get_msgbuf()
         if buf:
-            self._put(("mavlink", t_us, bytes(buf)))
+            self._put(_MavItem(t_us, bytes(buf)))
+
+    def mavlink_bytes(self, t_us: int, data: bytes) -> None:
+        self._put(_MavItem(t_us, data))
+
+    def _write(self, item: _FrameItem | _MavItem) -> None:
+        rec = self._rec
+        if isinstance(item, _MavItem):
+            rec.write_mavlink(item.t_us, item.data)
+            return
+        obs = item.obs
+        assert obs.frame is not None
+        if obs.events is not None and rec.event_sensor is not None:
+            rec.write_events(obs.events)
+        if item.command is not None:
+            rec.write_command(item.command)
+        rec.write_frame(obs.frame, truth=item.truth)
+        rec.write_track(item.result, t_us=obs.t_us)
+        rec.write_geo(obs.t_us, item.state_us, item.geo)
 
     def _run(self) -> None:
         while (item := self._q.get()) is not None:
-            kind, a, b = item
             try:
-                if kind == "frame":
-                    assert isinstance(a, SyntheticShot)
-                    self._rec.write_frame(a.frame, truth=a.truth.box)
-                    self._rec.write_track(b if isinstance(b, TrackResult) else None, t_us=a.frame.t_us)
-                else:
-                    assert isinstance(a, int) and isinstance(b, bytes)
-                    self._rec.write_mavlink(a, b)
+                self._write(item)
             except (OSError, ValueError):
                 self.dropped += 1
-                log.exception("recording failed for one %s item", kind)
+                log.exception("recording failed for one %s", type(item).__name__.strip("_"))
 
     def close(self) -> None:
         self._q.put(None)

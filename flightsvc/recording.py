@@ -11,6 +11,12 @@
     tracks.txt         tracker box per frame "x,y,w,h" (repr floats, exact) or "nan,nan,nan,nan"
                        (the predictions format, readable with read_boxes)
     track_state.txt    "t_us,state,score" per tracker output
+    track_commands.txt "t_us,rectangle|point,x,y,w,h" or "t_us,stop": each operator command at the
+                       frame it took effect on (the tracker started on that frame's observation;
+                       a stop is applied before that frame), so a replay re-issues it exactly
+    geolocation.txt    "t_us,state_us,lat_deg,lon_deg,alt_m" per frame: the target's geolocation
+                       (nan: none) from the vehicle/gimbal telemetry up to ``state_us`` (frames'
+                       clock; what the service had received when it took the frame)
     telemetry.tlog     every MAVLink frame: 8-byte big-endian µs + the frame, one write() each
     groundtruth.txt    at close, only when truth boxes were given (synthetic flights)
 
@@ -27,6 +33,7 @@ A recorder is not thread-safe: drive it from one thread (the service's recorder 
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import os
@@ -47,7 +54,18 @@ from flightsvc.io.sequence import CANONICAL_FORMAT, CameraInfo
 from perception.events import EventPacket
 from perception.types import BoxPx, Frame, Modality, TrackResult, TrackState
 
-__all__ = ["RECORDER_FORMAT", "RecordedTracks", "Recorder", "read_tracks", "repair_recording"]
+__all__ = [
+    "RECORDER_FORMAT",
+    "CommandKind",
+    "RecordedCommand",
+    "RecordedGeo",
+    "RecordedTracks",
+    "Recorder",
+    "read_commands",
+    "read_geolocation",
+    "read_tracks",
+    "repair_recording",
+]
 
 RECORDER_FORMAT = "flightsvc-recorder/1"
 
@@ -83,6 +101,42 @@ class _AppendFile:
 
 def _box_text(box: BoxPx | None) -> str:
     return _NAN_ROW if box is None else ",".join(repr(float(v)) for v in box.as_tuple())
+
+
+class CommandKind(enum.Enum):
+    RECTANGLE = "rectangle"
+    POINT = "point"
+    STOP = "stop"
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedCommand:
+    """An operator's track command at the frame ``t_us`` it took effect on; ``box`` (px) is the
+    tracker's initial box for RECTANGLE / POINT and ``None`` for STOP."""
+
+    t_us: int
+    kind: CommandKind
+    box: BoxPx | None = None
+
+    def __post_init__(self) -> None:
+        if (self.box is None) != (self.kind is CommandKind.STOP):
+            raise ValueError(f"{self.kind.value} command {'needs' if self.box is None else 'takes no'} box")
+
+    def line(self) -> str:
+        if self.box is None:
+            return f"{int(self.t_us)},{self.kind.value}"
+        return f"{int(self.t_us)},{self.kind.value},{_box_text(self.box)}"
+
+    @classmethod
+    def parse(cls, line: str) -> RecordedCommand:
+        """Inverse of :meth:`line`; ``ValueError`` on anything else."""
+        parts = line.strip().split(",")
+        kind = CommandKind(parts[1]) if len(parts) >= 2 else None
+        if kind is CommandKind.STOP and len(parts) == 2:
+            return cls(int(parts[0]), kind)
+        if kind is not None and kind is not CommandKind.STOP and len(parts) == 6:
+            return cls(int(parts[0]), kind, BoxPx(*(float(v) for v in parts[2:])))
+        raise ValueError(f"not a track command line: {line!r}")
 
 
 class Recorder:
@@ -137,7 +191,8 @@ class Recorder:
             raise FileExistsError(f"{self.path} already holds a recording")
         self._write_meta(complete=False)
         for key, fname in (("ts", "timestamps.txt"), ("tracks", "tracks.txt"),
-                           ("state", "track_state.txt"), ("tlog", "telemetry.tlog")):
+                           ("state", "track_state.txt"), ("commands", "track_commands.txt"),
+                           ("geo", "geolocation.txt"), ("tlog", "telemetry.tlog")):
             self._files[key] = _AppendFile(self.path / fname)
         self._last_flush_s = self._clock()
         self._open = True
@@ -249,6 +304,19 @@ class Recorder:
         self._files["state"].write(f"{int(t)},{state.value},{float(score)!r}\n".encode())
         self.n_tracks += 1
 
+    def write_command(self, command: RecordedCommand) -> None:
+        """One operator command at the frame it took effect on (see the module docstring)."""
+        self._require_open()
+        self._files["commands"].write((command.line() + "\n").encode())
+
+    def write_geo(self, t_us: int, state_us: int,
+                  lat_lon_alt: tuple[float, float, float] | None) -> None:
+        """The target's geolocation for the frame at ``t_us`` from the telemetry up to
+        ``state_us`` (``None``: no fix)."""
+        self._require_open()
+        values = ",".join(repr(float(v)) for v in lat_lon_alt) if lat_lon_alt else "nan,nan,nan"
+        self._files["geo"].write(f"{int(t_us)},{int(state_us)},{values}\n".encode())
+
     def write_mavlink(self, t_us: int, frame: bytes) -> None:
         """Append one MAVLink frame (sent or received) at ``t_us`` to ``telemetry.tlog``."""
         self._require_open()
@@ -308,6 +376,64 @@ def read_tracks(directory: str | Path) -> RecordedTracks:
         times[i], scores[i] = int(t), float(score)
         states.append(TrackState(state))
     return RecordedTracks(boxes, times, tuple(states), scores)
+
+
+def read_commands(directory: str | Path) -> tuple[RecordedCommand, ...] | None:
+    """``track_commands.txt`` of a recording; ``None`` when it has none (an older recording or a
+    dataset). A torn last line is ignored; any other bad line raises ``FileFormatError``."""
+    from flightsvc.errors import FileFormatError
+
+    path = Path(directory) / "track_commands.txt"
+    if not path.is_file():
+        return None
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")[:-1]  # text after the last newline is torn
+    out = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            out.append(RecordedCommand.parse(line))
+        except ValueError as exc:
+            raise FileFormatError(path, str(exc), lineno, "line") from None
+    return tuple(out)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RecordedGeo:
+    """``geolocation.txt``: per frame its time, the telemetry time the fix used and
+    (lat_deg, lon_deg, alt_m), NaN rows: no fix."""
+
+    t_us: npt.NDArray[np.int64]
+    state_us: npt.NDArray[np.int64]
+    lat_lon_alt: npt.NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(self.t_us.shape[0])
+
+
+def read_geolocation(directory: str | Path) -> RecordedGeo | None:
+    """``geolocation.txt`` of a recording; ``None`` when it has none. A torn last line is
+    ignored; any other bad line raises ``FileFormatError``."""
+    from flightsvc.errors import FileFormatError
+
+    path = Path(directory) / "geolocation.txt"
+    if not path.is_file():
+        return None
+    lines = path.read_text(encoding="utf-8").split("\n")[:-1]
+    t, state, values = [], [], []
+    for lineno, line in enumerate(lines, start=1):
+        parts = line.split(",")
+        if len(parts) != 5:
+            raise FileFormatError(path, f"expected 5 values, got {len(parts)}", lineno, "line")
+        try:
+            t.append(int(parts[0]))
+            state.append(int(parts[1]))
+            values.append([float(v) for v in parts[2:]])
+        except ValueError as exc:
+            raise FileFormatError(path, str(exc), lineno, "line") from None
+    return RecordedGeo(np.array(t, dtype=np.int64), np.array(state, dtype=np.int64),
+                       np.array(values, dtype=np.float64).reshape(-1, 3))
 
 
 def repair_recording(directory: str | Path) -> int:

@@ -14,8 +14,7 @@ import numpy.typing as npt
 
 from flightsvc.closed_loop import ClosedLoopResult
 from flightsvc.component import FrameRecord
-from flightsvc.synthetic import SyntheticShot
-from perception.types import TrackState
+from perception.types import Frame, TrackState
 
 __all__ = ["OverlayVideo", "summary", "write_plots", "write_report"]
 
@@ -37,8 +36,8 @@ class OverlayVideo:
             raise OSError(f"cannot open video writer for {path}")
         self.frames = 0
 
-    def __call__(self, shot: SyntheticShot, record: FrameRecord) -> None:
-        img = shot.frame.image
+    def __call__(self, frame: Frame, record: FrameRecord) -> None:
+        img = frame.image
         bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
         s = self.scale
         out = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flightsvc.component import CameraApp, ComponentConfig
+from flightsvc.component import ComponentConfig, FlightService
+from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.io.sequence import open_sequence
-from flightsvc.scenario import closed_loop_spec
-from flightsvc.synthetic import SyntheticCamera, gimbal_attitude_from_state
+from flightsvc.synthetic import gimbal_attitude_from_state
 from mav_bridge import GimbalState
 
 
@@ -39,17 +39,15 @@ def test_gimbal_state_round_trip() -> None:
 
 
 async def _garbage_then_discovery(port: int) -> list[str]:
-    app = CameraApp(ComponentConfig(mavlink_url=f"udpin://127.0.0.1:{port}", system_id=1),
-                    SyntheticCamera(closed_loop_spec(width=160, height=120)))
-    flight = asyncio.create_task(app.run(duration_s=10.0))
+    app = FlightService(ComponentConfig(mavlink_url=f"udpin://127.0.0.1:{port}", system_id=1),
+                        SyntheticSource(width=160, height=120))
     gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     gcs.robust_parsing = True
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setblocking(False)
     loop = asyncio.get_running_loop()
     received: list[str] = []
-    try:
-        await asyncio.sleep(0.3)
+    async with app:  # returns once the first frame is in and the link is open
         request = mavlink2.MAVLink_command_long_message(1, 100, 512, 0, 259, 0, 0, 0, 0, 0, 0)
         good = request.pack(gcs)
         for junk in (b"\xfd" * 40, os.urandom(300), good[: len(good) // 2], b"\x00", good[:-1] + b"\x01"):
@@ -59,12 +57,9 @@ async def _garbage_then_discovery(port: int) -> list[str]:
             while "CAMERA_INFORMATION" not in received:
                 data = await loop.sock_recv(sock, 2048)
                 received.extend(msg.get_type() for msg in gcs.parse_buffer(data) or [])
-        assert not flight.done()
+        assert app.started
         assert app.codec.stats.garbage_bytes + app.codec.stats.bad_crc > 0
-    finally:
-        sock.close()
-        flight.cancel()
-        await asyncio.gather(flight, return_exceptions=True)
+    sock.close()
     return received
 
 
@@ -125,10 +120,9 @@ def test_signing_key_sources(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
 
 
 async def _signed_discovery(port: int, key: bytes) -> tuple[list[str], list[str], int]:
-    app = CameraApp(ComponentConfig(mavlink_url=f"udpin://127.0.0.1:{port}", system_id=1,
-                                    signing_key=key),
-                    SyntheticCamera(closed_loop_spec(width=160, height=120)))
-    flight = asyncio.create_task(app.run(duration_s=10.0))
+    app = FlightService(ComponentConfig(mavlink_url=f"udpin://127.0.0.1:{port}", system_id=1,
+                                        signing_key=key),
+                        SyntheticSource(width=160, height=120))
     loop = asyncio.get_running_loop()
 
     def gcs(signed: bool) -> mavlink2.MAVLink:
@@ -157,14 +151,10 @@ async def _signed_discovery(port: int, key: bytes) -> tuple[list[str], list[str]
             sock.close()
         return got
 
-    try:
-        await asyncio.sleep(0.3)
+    async with app:
         unsigned = await ask(gcs(signed=False))
         signed = await ask(gcs(signed=True))
         refused = app.codec.stats.unsigned_refused
-    finally:
-        flight.cancel()
-        await asyncio.gather(flight, return_exceptions=True)
     return unsigned, signed, refused
 
 

@@ -10,9 +10,8 @@ from typing import Any, TypeVar
 
 import pytest
 
-from flightsvc.component import CameraApp, ComponentConfig
-from flightsvc.scenario import closed_loop_spec
-from flightsvc.synthetic import SyntheticCamera
+from flightsvc.component import ComponentConfig, FlightService
+from flightsvc.drivers.synthetic import SyntheticSource
 
 mavsdk = pytest.importorskip("mavsdk.asyncio", reason="mavsdk 4.x (native binding) not installed")
 
@@ -46,8 +45,8 @@ async def _scenario() -> dict[str, Any]:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        app = CameraApp(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", system_id=1),
-                        SyntheticCamera(closed_loop_spec()))
+        app = FlightService(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", system_id=1),
+                        SyntheticSource())
         flight = asyncio.create_task(app.run(duration_s=30.0))
         try:
             systems = await _poll(sdk.get_systems, lambda s: len(s) > 0, 10.0)

@@ -59,7 +59,7 @@ def test_overlay_video_is_readable(tmp_path: Path) -> None:
     video = OverlayVideo(tmp_path / "v.mp4", 64, 48, 10.0)
     result = _result(5)
     for i, rec in enumerate(result.records):
-        video(cam.capture(i * 100_000), rec)
+        video(cam.capture(i * 100_000).frame, rec)
     video.close()
     cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
     frames = 0

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from mosquitto import MosquittoBroker
 
-from flightsvc.component import CameraApp, ComponentConfig
+from flightsvc.component import ComponentConfig, FlightService
+from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.drivers.tlog import read_tlog
 from flightsvc.io.sequence import open_sequence
 from flightsvc.mqtt import MqttConfig, parse_mqtt_url
 from flightsvc.recording import read_tracks
 from flightsvc.scenario import closed_loop_mock_config, closed_loop_spec
-from flightsvc.synthetic import SyntheticCamera
 from sim.mock_autopilot import Flavour, MockAutopilot, MockAutopilotRunner
 
 
@@ -35,8 +35,8 @@ async def _flight(broker: MosquittoBroker, record_dir: Path) -> dict[str, Any]:
     port = _free_udp_port()
     mqtt_cfg = parse_mqtt_url(broker.url, MqttConfig(vehicle="t1", backoff_min_s=0.05,
                                                      backoff_max_s=0.3))
-    app = CameraApp(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}"),
-                    SyntheticCamera(spec), mqtt=mqtt_cfg, record_dir=record_dir)
+    app = FlightService(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}"),
+                        SyntheticSource(spec=spec), mqtt=mqtt_cfg, record_dir=record_dir)
     tracks: list[dict[str, Any]] = []
     health: list[dict[str, Any]] = []
     out: dict[str, Any] = {}

@@ -11,6 +11,7 @@ from typing import ClassVar, Self
 
 from flightsvc.drivers._queues import BoundedEvents, EndOfStream, LatestFrame
 from flightsvc.drivers.base import DriverError, SourceStats
+from flightsvc.errors import FlightsvcError
 from perception.events import EventPacket
 from perception.types import Frame
 
@@ -45,6 +46,11 @@ class QueuedSource:
     @property
     def name(self) -> str:
         return self.driver_name
+
+    @property
+    def has_events(self) -> bool:
+        """Whether :meth:`events` delivers anything (two-role drivers with events switched off)."""
+        return self._with_events
 
     @property
     def sensor_size(self) -> tuple[int, int]:
@@ -100,6 +106,8 @@ class QueuedSource:
             await self._produce()
         except asyncio.CancelledError:
             raise
+        except FlightsvcError as exc:  # an expected failure (a corrupt file): the consumer reports it
+            error = exc
         except Exception as exc:  # the one boundary: hand the failure to the consumer
             log.exception("driver %s failed", self.driver_name)
             error = exc
@@ -181,6 +189,8 @@ class ThreadedSource(QueuedSource):
         error: BaseException | None = None
         try:
             self._thread_main()
+        except FlightsvcError as exc:  # expected (a camera that stopped): the consumer reports it
+            error = exc
         except Exception as exc:  # the one boundary on the thread side
             log.exception("driver %s thread failed", self.driver_name)
             error = exc

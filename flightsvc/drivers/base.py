@@ -15,23 +15,42 @@ queue has every event up to that frame (:func:`observations` does exactly that).
 ``frames()`` / ``events()`` end when the source ends; they raise
 :class:`~flightsvc.drivers.SourceStalledError` when nothing arrives within the source's
 ``timeout_s``. Cancellation propagates.
+
+Optional capabilities the service uses when a source has them (all built-ins do where it makes
+sense; a third-party driver without them still works):
+
+* :class:`DescribedSource` ``camera_model(first)``: the pinhole intrinsics, nominal rate and
+  modality (:func:`camera_model_of` falls back to a 60° horizontal field of view).
+* :class:`TruthSource` ``truth(t_us)``: ground truth of a frame (synthetic scenes, datasets).
+* :class:`GimbalFollower` ``set_gimbal(attitude)``: a simulated camera that renders from the
+  gimbal attitude the autopilot reports (the closed loop in simulation).
+* ``has_events``: a two-role driver whose events are switched off says ``False``
+  (:func:`event_role`).
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import AsyncIterator, Callable, Mapping
+import math
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Protocol, Self, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, Self, runtime_checkable
 
 import numpy as np
 
 from flightsvc.errors import FlightsvcError
+from mav_bridge.geo import CameraIntrinsicsPx
 from perception.events import EVENT_DTYPE, EventPacket, slice_by_time
-from perception.types import Frame, Observation
+from perception.types import BoxPx, Frame, Modality, Observation
+
+if TYPE_CHECKING:
+    from sim import GimbalAttitude
 
 __all__ = [
+    "DEFAULT_HFOV_DEG",
+    "CameraModel",
+    "DescribedSource",
     "Driver",
     "DriverError",
     "DriverNotFoundError",
@@ -39,11 +58,20 @@ __all__ = [
     "DriverUnavailableError",
     "EventSource",
     "FrameSource",
+    "FrameTruth",
+    "GimbalFollower",
     "Role",
     "Source",
     "SourceStats",
+    "TruthSource",
+    "camera_model_of",
+    "event_role",
     "observations",
+    "truth_of",
 ]
+
+DEFAULT_HFOV_DEG = 60.0
+"""Horizontal field of view assumed for a camera nobody calibrated (opencv, public datasets)."""
 
 
 class DriverError(FlightsvcError):
@@ -86,7 +114,8 @@ class SourceStats:
 
     frames_received: int = 0
     frames_dropped: int = 0
-    """Frames overwritten in the latest-wins slot before the consumer took them."""
+    """Frames overwritten in the latest-wins slot before the consumer took them (or, for a
+    simulated camera, not rendered because rendering fell behind real time)."""
     event_packets_received: int = 0
     event_packets_dropped: int = 0
     events_dropped: int = 0
@@ -131,6 +160,88 @@ class EventSource(Source, Protocol):
 
 
 @dataclass(frozen=True, slots=True)
+class CameraModel:
+    """The camera behind a frame source: pinhole intrinsics (px, size included), nominal frame
+    rate and modality. Geolocation, gimbal control and recordings use it."""
+
+    intrinsics: CameraIntrinsicsPx
+    fps: float
+    modality: Modality
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be finite and > 0, got {self.fps}")
+
+    @classmethod
+    def from_hfov(cls, width_px: int, height_px: int, hfov_deg: float, fps: float,
+                  modality: Modality) -> CameraModel:
+        """Square pixels, centred principal point, horizontal field of view ``hfov_deg``."""
+        return cls(CameraIntrinsicsPx.from_fov(width_px, height_px, math.radians(hfov_deg)),
+                   fps, modality)
+
+    @property
+    def width_px(self) -> int:
+        return self.intrinsics.width
+
+    @property
+    def height_px(self) -> int:
+        return self.intrinsics.height
+
+
+@dataclass(frozen=True, slots=True)
+class FrameTruth:
+    """What a source knows for certain about one of its frames."""
+
+    box: BoxPx | None
+    """The target's box (``None``: not in view or not annotated)."""
+    centre_px: tuple[float, float] | None = None
+    target_offset_ned_m: tuple[float, float, float] | None = None
+    """Target minus vehicle position, NED metres (synthetic scenes)."""
+    gimbal_pitch_yaw_rad: tuple[float, float] | None = None
+    """The gimbal attitude the frame was rendered from (synthetic scenes)."""
+
+
+@runtime_checkable
+class DescribedSource(Protocol):
+    def camera_model(self, first: Frame) -> CameraModel:
+        """The camera, given the source's first frame (a live camera learns its size only then)."""
+        ...
+
+
+@runtime_checkable
+class TruthSource(Protocol):
+    def truth(self, t_us: int) -> FrameTruth | None:
+        """Ground truth of the frame at ``t_us`` (``None``: unknown)."""
+        ...
+
+
+@runtime_checkable
+class GimbalFollower(Protocol):
+    def set_gimbal(self, attitude: GimbalAttitude | None) -> None:
+        """Render the next frames from ``attitude`` (``None``: the scene's own program)."""
+        ...
+
+
+def camera_model_of(source: Source, first: Frame, *, fps: float = 30.0) -> CameraModel:
+    """``source``'s own :class:`CameraModel`, or one from ``first`` with
+    :data:`DEFAULT_HFOV_DEG` and ``fps`` for a source that does not describe itself."""
+    if isinstance(source, DescribedSource):
+        return source.camera_model(first)
+    return CameraModel.from_hfov(first.width, first.height, DEFAULT_HFOV_DEG, fps, first.modality)
+
+
+def truth_of(source: Source, t_us: int) -> FrameTruth | None:
+    return source.truth(t_us) if isinstance(source, TruthSource) else None
+
+
+def event_role(source: Source) -> EventSource | None:
+    """``source`` as an :class:`EventSource` when it delivers events (``has_events`` not false)."""
+    if getattr(source, "has_events", True) is False:  # before isinstance: sensor_size would raise
+        return None
+    return source if isinstance(source, EventSource) else None
+
+
+@dataclass(frozen=True, slots=True)
 class Driver:
     """What an entry point in group ``flightsvc.drivers`` names: a factory and its description.
 
@@ -154,7 +265,7 @@ def _join(packets: list[EventPacket], t0_us: int, t1_us: int) -> EventPacket:
 
 
 async def observations(frames: FrameSource, events: EventSource | None = None,
-                       ) -> AsyncIterator[Observation]:
+                       ) -> AsyncGenerator[Observation, None]:
     """Per frame ``k``: the frame and the events of ``[t_{k-1}, t_k)`` from a time-synchronised
     source (see the module docstring); events at or after ``t_k`` wait for the next frame.
     Frame 0 gets everything queued before ``t_0``."""

@@ -12,6 +12,9 @@ Timestamps: files use the container's position (``CAP_PROP_POS_MSEC``, µs, stri
 by construction); live inputs use the monotonic clock at the moment ``read()`` returned. Files
 are read as fast as the consumer takes them (lossless) unless ``realtime=True``; live inputs are
 always latest-wins.
+
+The camera (:meth:`OpenCVSource.camera_model`) is a pinhole of ``hfov_deg`` (default 60°) at the
+size of the first frame; its rate is the requested ``fps``, else what the capture reports, else 30.
 """
 
 from __future__ import annotations
@@ -26,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from flightsvc.drivers._common import ThreadedSource
-from flightsvc.drivers.base import Driver, DriverOptionError, DriverUnavailableError, Role
+from flightsvc.drivers.base import (
+    DEFAULT_HFOV_DEG,
+    CameraModel,
+    Driver,
+    DriverOptionError,
+    DriverUnavailableError,
+    Role,
+)
 from perception.types import Frame, Modality
 
 __all__ = ["DRIVER", "CaptureInput", "InputKind", "OpenCVSource", "parse_capture_input"]
@@ -79,8 +89,12 @@ class OpenCVSource(ThreadedSource):
     def __init__(self, *, input: str | int = 0, modality: str = "rgb",
                  realtime: bool = False, width: int | None = None, height: int | None = None,
                  fps: float | None = None, timeout_s: float = 5.0,
-                 open_timeout_s: float = 10.0) -> None:
+                 open_timeout_s: float = 10.0, hfov_deg: float = DEFAULT_HFOV_DEG) -> None:
         super().__init__(with_events=False, timeout_s=timeout_s, event_capacity=1)
+        if not 0 < hfov_deg < 180:
+            raise DriverOptionError(self.driver_name, "hfov_deg", f"must be in (0, 180), got {hfov_deg}")
+        self.hfov_deg = float(hfov_deg)
+        self._reported_fps: float | None = None
         try:
             self.input = parse_capture_input(input)
         except (TypeError, ValueError) as exc:
@@ -94,6 +108,12 @@ class OpenCVSource(ThreadedSource):
         self._request = (width, height, fps)
         self._open_timeout_s = float(open_timeout_s)
         self._cap: Any = None
+
+    def camera_model(self, first: Frame) -> CameraModel:
+        """A pinhole of ``hfov_deg`` at ``first``'s size (see the module docstring)."""
+        requested = self._request[2]
+        fps = requested or self._reported_fps or 30.0
+        return CameraModel.from_hfov(first.width, first.height, self.hfov_deg, fps, first.modality)
 
     def _describe(self) -> str:
         inp = self.input
@@ -120,6 +140,8 @@ class OpenCVSource(ThreadedSource):
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         if fps:
             cap.set(cv2.CAP_PROP_FPS, fps)
+        reported = float(cap.get(cv2.CAP_PROP_FPS))
+        self._reported_fps = reported if 0 < reported < 1000 else None
         return cap
 
     async def _open(self) -> None:
@@ -184,5 +206,6 @@ DRIVER = Driver(
         "width": "requested width (px)", "height": "requested height (px)",
         "fps": "requested rate", "timeout_s": "longest wait for a frame",
         "open_timeout_s": "longest wait for the device/stream to open",
+        "hfov_deg": "horizontal field of view of the lens (default 60)",
     },
 )

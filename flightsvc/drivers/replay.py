@@ -12,21 +12,37 @@ consumer takes frames and loses none, so a replay is deterministic.
 same clock as the frames when the recording says its tlog shares the frames' clock
 (``meta.json`` ``info.recording.telemetry_clock == "frames"``, as :mod:`flightsvc.recording`
 writes), else relative to its own first record; otherwise as fast as it is read.
+
+The camera (:meth:`ReplaySource.camera_model`) is the sequence's ``meta.json`` ``camera`` when it
+has one, else a pinhole of ``hfov_deg`` (default 60°); :meth:`ReplaySource.truth` is the
+sequence's ground-truth box of a frame.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
+import numpy as np
+
 from flightsvc.drivers._common import QueuedSource
-from flightsvc.drivers.base import Driver, DriverUnavailableError, Role
+from flightsvc.drivers.base import (
+    DEFAULT_HFOV_DEG,
+    CameraModel,
+    Driver,
+    DriverOptionError,
+    DriverUnavailableError,
+    FrameTruth,
+    Role,
+)
 from flightsvc.drivers.tlog import TlogRecord, read_tlog
 from flightsvc.errors import SequenceFormatError
 from flightsvc.io.sequence import Sequence, open_sequence
+from mav_bridge.geo import CameraIntrinsicsPx
 from perception.events import EventPacket, slice_by_time
-from perception.types import Frame
+from perception.types import BoxPx, Frame
 
 __all__ = ["DRIVER", "ReplaySource"]
 
@@ -38,13 +54,18 @@ class ReplaySource(QueuedSource):
 
     def __init__(self, *, path: str | Path, realtime: bool = False, speed: float = 1.0,
                  events: bool = True, timeout_s: float = 5.0,
-                 event_capacity: int = 2_000_000, tlog_strict: bool = True) -> None:
+                 event_capacity: int = 2_000_000, tlog_strict: bool = True,
+                 hfov_deg: float | None = None) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
+        if hfov_deg is not None and not 0 < hfov_deg < 180:
+            raise DriverOptionError(self.driver_name, "hfov_deg", f"must be in (0, 180), got {hfov_deg}")
         try:
             self.sequence: Sequence = open_sequence(path)
         except SequenceFormatError as exc:
             raise DriverUnavailableError(self.driver_name, str(exc)) from None
+        self._hfov_deg = hfov_deg
+        self._index: dict[int, int] | None = None
         seq = self.sequence
         with_events = events and seq.has_events
         sensor = seq.event_sensor or (seq.width, seq.height)
@@ -54,6 +75,31 @@ class ReplaySource(QueuedSource):
         self.speed = float(speed)
         self._tlog_strict = tlog_strict
         self._start_s: float | None = None
+
+    def camera_model(self, first: Frame | None = None) -> CameraModel:  # noqa: ARG002 - protocol
+        """The recorded camera (``meta.json``), or a pinhole of ``hfov_deg`` (``first`` unused)."""
+        seq = self.sequence
+        cam = seq.camera
+        fps = seq.fps if math.isfinite(seq.fps) and seq.fps > 0 else 30.0
+        if cam is not None and self._hfov_deg is None:
+            return CameraModel(CameraIntrinsicsPx(cam.fx, cam.fy, cam.cx, cam.cy, seq.width,
+                                                  seq.height), fps, seq.modality)
+        hfov = self._hfov_deg if self._hfov_deg is not None else DEFAULT_HFOV_DEG
+        return CameraModel.from_hfov(seq.width, seq.height, hfov, fps, seq.modality)
+
+    def truth(self, t_us: int) -> FrameTruth | None:
+        """The ground-truth box of the frame at ``t_us`` (``None`` for an unknown time)."""
+        if self._index is None:
+            self._index = {int(t): k for k, t in enumerate(self.sequence.timestamps_us)}
+        k = self._index.get(t_us)
+        gt = self.sequence.groundtruth
+        if k is None or k >= len(gt):
+            return None
+        row = gt[k]
+        if not np.isfinite(row).all():
+            return FrameTruth(None)
+        box = BoxPx(*(float(v) for v in row))
+        return FrameTruth(box, (box.x + (box.w - 1) / 2.0, box.y + (box.h - 1) / 2.0))
 
     @property
     def tlog_path(self) -> Path | None:
@@ -119,5 +165,6 @@ DRIVER = Driver(
         "speed": "real-time speed factor", "events": "replay the event file if there is one",
         "timeout_s": "longest wait for a frame", "event_capacity": "event queue bound, in events",
         "tlog_strict": "a truncated telemetry.tlog is an error (true) or ends the stream (false)",
+        "hfov_deg": "horizontal field of view when meta.json has no camera (default 60)",
     },
 )

@@ -7,15 +7,22 @@ of every frame comes from ``gimbal(t_us)`` or the last :meth:`SyntheticSource.se
 closed loop: the mock autopilot's reported attitude); between two frames the event luminance is
 rendered along a linear blend of the two attitudes. ``None`` = the scene's own gimbal program.
 
+The source ends after the scene's ``duration_s`` unless ``endless=True`` (a live ``flightsvc run``):
+then frames go on at the same rate, the scene's motion continuing past its duration.
+
 ``realtime=True`` paces frames on the loop's monotonic clock (latest-wins when the consumer is
-slow); ``realtime=False`` runs as fast as the consumer takes frames, losing none (deterministic).
-Rendering runs in a worker thread so the loop never blocks on it.
+slow; when rendering itself falls behind, frames are skipped to keep the scene on the clock);
+``realtime=False`` runs as fast as the consumer takes frames, losing none (deterministic).
+Rendering runs in a worker thread so the loop never blocks on it. The source describes its camera
+(:meth:`SyntheticSource.camera_model`: the scene's intrinsics) and knows the ground truth of its
+recent frames (:meth:`SyntheticSource.truth`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -23,10 +30,13 @@ import numpy as np
 import numpy.typing as npt
 
 from flightsvc.drivers._common import QueuedSource
-from flightsvc.drivers.base import Driver, Role
+from flightsvc.drivers.base import CameraModel, Driver, FrameTruth, Role, SourceStats
 from flightsvc.synthetic import SyntheticCamera, SyntheticShot
+from mav_bridge.geo import CameraIntrinsicsPx
 from perception.events import EventPacket
+from perception.types import Frame
 from sim import GimbalAttitude, SceneSpec, spec_rng
+from sim.camera import Intrinsics
 
 __all__ = ["DRIVER", "SyntheticSource"]
 
@@ -53,7 +63,7 @@ class SyntheticSource(QueuedSource):
                  width: int = 320, height: int = 240, duration_s: float = 60.0,
                  speed_m_s: float = 4.0, events: bool = False, realtime: bool = True,
                  gimbal: GimbalProvider | None = None, timeout_s: float = 5.0,
-                 event_capacity: int = 2_000_000) -> None:
+                 event_capacity: int = 2_000_000, endless: bool = False) -> None:
         if spec is None:
             from flightsvc.scenario import closed_loop_spec
 
@@ -63,6 +73,8 @@ class SyntheticSource(QueuedSource):
                          sensor_size=(spec.width_px, spec.height_px) if events else None)
         self.spec = spec
         self.realtime = realtime
+        self.endless = endless
+        self._skipped = 0
         self._gimbal_fn = gimbal
         self._gimbal: GimbalAttitude | None = None
         self._shots: collections.OrderedDict[int, SyntheticShot] = collections.OrderedDict()
@@ -75,12 +87,29 @@ class SyntheticSource(QueuedSource):
         """Ground truth of a recent frame (the last 64 are kept)."""
         return self._shots.get(t_us)
 
+    def camera_model(self, first: Frame | None = None) -> CameraModel:  # noqa: ARG002 - protocol
+        """The scene camera's intrinsics, rate and modality (``first`` is not needed)."""
+        spec = self.spec
+        k = Intrinsics.from_hfov(spec.width_px, spec.height_px, spec.hfov_rad)
+        return CameraModel(CameraIntrinsicsPx(k.fx_px, k.fy_px, k.cx_px, k.cy_px, spec.width_px,
+                                              spec.height_px), spec.fps, spec.modality)
+
+    def truth(self, t_us: int) -> FrameTruth | None:
+        shot = self.shot(t_us)
+        if shot is None:
+            return None
+        return FrameTruth(shot.truth.box, shot.truth.centre_px, shot.target_offset_ned_m,
+                          (shot.gimbal.pitch_rad, shot.gimbal.yaw_rad))
+
     def _attitude(self, t_us: int) -> GimbalAttitude | None:
         return self._gimbal_fn(t_us) if self._gimbal_fn is not None else self._gimbal
 
+    def _frame_time_us(self, k: int) -> int:
+        """Frame ``k``'s time, the scene's ``round(k * 1e6 / fps)`` (also past its last frame)."""
+        return round(k * self.spec.frame_period_us)
+
     async def _produce(self) -> None:
         camera = SyntheticCamera(self.spec)
-        times = [int(t) for t in self.spec.frame_times_us()]
         slot = self._slot()
         esim = None
         if self._event_queue is not None:
@@ -90,43 +119,61 @@ class SyntheticSource(QueuedSource):
                                   rng=spec_rng(self.spec, "esim"))
         loop = asyncio.get_running_loop()
         start_s = loop.time()
-        prev_att: GimbalAttitude | None = None
-        for k, t_us in enumerate(times):
+        prev: tuple[int, GimbalAttitude | None] | None = None  # last rendered frame: time, attitude
+        k = 0
+        while self.endless or k < self.spec.n_frames:
             if self.realtime:
-                delay = start_s + (t_us - times[0]) * 1e-6 - loop.time()
+                # a real camera's frames come at real times: when rendering falls behind, skip
+                # to the frame due now (counted) so the scene keeps the autopilot's clock
+                due_now = math.floor((loop.time() - start_s) * self.spec.fps)
+                if due_now > k:
+                    self._skipped += due_now - k
+                    k = due_now
+                    if not self.endless and k >= self.spec.n_frames:
+                        break
+            t_us = self._frame_time_us(k)
+            if self.realtime:
+                delay = start_s + t_us * 1e-6 - loop.time()
                 if delay > 0:
                     await asyncio.sleep(delay)
             att = self._attitude(t_us)
             if esim is not None and self._event_queue is not None:
-                packet = await asyncio.to_thread(self._events_until, esim, camera, k, times,
-                                                 prev_att, att)
+                packet = await asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att)
                 if packet is not None:
                     self._event_queue.put_nowait(packet)
             shot = await asyncio.to_thread(camera.capture, t_us, att)
             self._remember(shot)
-            prev_att = att
+            prev = (t_us, att)
             await slot.put(shot.frame, wait=not self.realtime)
+            k += 1
 
-    def _events_until(self, esim: object, camera: SyntheticCamera, k: int, times: list[int],
-                      prev_att: GimbalAttitude | None, att: GimbalAttitude | None,
-                      ) -> EventPacket | None:
-        """Worker thread: advance the event simulator to frame ``k`` (reset at frame 0)."""
+    def _events_until(self, esim: object, camera: SyntheticCamera,
+                      prev: tuple[int, GimbalAttitude | None] | None, t_us: int,
+                      att: GimbalAttitude | None) -> EventPacket | None:
+        """Worker thread: advance the event simulator from the previous frame ``prev`` (time,
+        attitude) to ``t_us`` (reset on the first frame)."""
         from sim.esim import EventSimulator, log_radiance
 
         assert isinstance(esim, EventSimulator)
         scene, eps = camera.scene, esim.config.log_eps
-        t_k = times[k]
-        if k == 0:
-            esim.reset(log_radiance(scene.luminance_at(t_k, att), eps), t_k)
+        if prev is None:
+            esim.reset(log_radiance(scene.luminance_at(t_us, att), eps), t_us)
             return None
-        t_prev = times[k - 1]
+        t_prev, prev_att = prev
 
-        def log_at(t_us: int) -> npt.NDArray[np.float32]:
-            f = (t_us - t_prev) / max(1, t_k - t_prev)
-            return log_radiance(scene.luminance_at(t_us, _blend(prev_att, att, f)), eps)
+        def log_at(t: int) -> npt.NDArray[np.float32]:
+            f = (t - t_prev) / max(1, t_us - t_prev)
+            return log_radiance(scene.luminance_at(t, _blend(prev_att, att, f)), eps)
 
-        ev = esim.advance(log_at, t_k)
-        return EventPacket(ev, self.spec.width_px, self.spec.height_px, t_prev, t_k)
+        ev = esim.advance(log_at, t_us)
+        return EventPacket(ev, self.spec.width_px, self.spec.height_px, t_prev, t_us)
+
+    @property
+    def stats(self) -> SourceStats:
+        """The queues' counters; ``frames_dropped`` also counts frames skipped in real time
+        because rendering fell behind."""
+        base = super().stats
+        return dataclasses.replace(base, frames_dropped=base.frames_dropped + self._skipped)
 
     def _remember(self, shot: SyntheticShot) -> None:
         self._shots[shot.frame.t_us] = shot
@@ -144,6 +191,7 @@ DRIVER = Driver(
         "realtime": "pace on the clock (true) or run as fast as the consumer (false)",
         "timeout_s": "longest wait for a frame before SourceStalledError",
         "event_capacity": "event queue bound, in events",
+        "endless": "keep going past the scene's duration (true) or end there (false)",
         "spec": "a sim.SceneSpec (programmatic use)",
         "gimbal": "callable t_us -> GimbalAttitude | None (programmatic use)",
     },

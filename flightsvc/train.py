@@ -9,9 +9,10 @@ Data pipeline (training seeds only — :func:`build_bank` refuses any spec whose
 2. A triplet is three frames ``k0 < k1 < k2`` (gaps drawn in ``[1, max_gap]``) where the target is
    visible with a box of at least ``min_box_px``. The template window is the DCFNet window
    ``box·(1 + padding)`` around the template's GT box, scaled by ``exp(U(±ln(1 + scale_jitter)))``;
-   each search window is centred on *its* frame's GT box moved by ``U(±search_shift)`` of the
-   window, at the template scale times ``exp(U(±ln(1 + search_scale_jitter)))`` (UDT's random
-   crops, but around the boxes the sim knows). The ground truth only places the crops: the loss
+   each search window is centred on *its* frame's GT box (``search_centre="own"``) or, as in UDT,
+   where the template was (``"template"``: the target has really moved inside the search crops),
+   moved by ``U(±search_shift)`` of the window, at the template scale times
+   ``exp(U(±ln(1 + search_scale_jitter)))``. The ground truth only places the crops: the loss
    never sees a label other than the centred Gaussian (UDT is unsupervised).
 3. Frame crops use :func:`perception.tracking.fusion.crop_frame` and voxel crops
    :func:`perception.events._voxel.voxel_patch` with the events of ``[t_{k-1}, t_k)`` and that
@@ -37,7 +38,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -75,6 +76,8 @@ class TrainConfig:
     scale_jitter: float = 0.1
     search_shift: float = 0.1
     search_scale_jitter: float = 0.05
+    search_centre: Literal["own", "template"] = "own"
+    """Centre of the search crops: each frame's own GT box, or the template's (module docstring)."""
     batch_size: int = 32
     steps: int = 2000
     lr_start: float = 1e-2
@@ -94,6 +97,8 @@ class TrainConfig:
             raise ValueError(f"bad sizes in {self}")
         if self.max_gap < 1 or self.crop_px % 8:
             raise ValueError(f"max_gap must be >= 1 and crop_px a multiple of 8: {self}")
+        if self.search_centre not in ("own", "template"):
+            raise ValueError(f"search_centre must be 'own' or 'template', got {self.search_centre!r}")
         if not 0 < self.lr_end <= self.lr_start:
             raise ValueError("need 0 < lr_end <= lr_start")
 
@@ -165,7 +170,7 @@ def sequence_triplets(
             continue
         scale = math.exp(rng.uniform(-1.0, 1.0) * math.log1p(cfg.scale_jitter))
         for j, k in enumerate(ks):
-            x, y, w, h = (float(v) for v in boxes[k])
+            x, y, w, h = (float(v) for v in boxes[k if cfg.search_centre == "own" else k0])
             cx, cy, sc = x + w / 2.0, y + h / 2.0, scale
             if j > 0:
                 sc = scale * math.exp(rng.uniform(-1.0, 1.0) * math.log1p(cfg.search_scale_jitter))
@@ -237,8 +242,11 @@ def _WindowedNet(config: Any, *, seed: int) -> Any:  # noqa: N802 (a class facto
 
 
 def _bank_key(cfg: TrainConfig) -> str:
-    keys = ("suite", "crop_px", "num_bins", "padding", "samples_per_sequence", "max_gap", "min_box_px",
-            "scale_jitter", "search_shift", "search_scale_jitter", "seed", "max_sequences")
+    keys: tuple[str, ...] = (
+        "suite", "crop_px", "num_bins", "padding", "samples_per_sequence", "max_gap", "min_box_px",
+        "scale_jitter", "search_shift", "search_scale_jitter", "seed", "max_sequences")
+    if cfg.search_centre != "own":  # keeps the key (and caches) of runs made before the option
+        keys = (*keys, "search_centre")
     return repr([getattr(cfg, k) for k in keys])
 
 

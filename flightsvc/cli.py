@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from flightsvc.errors import FlightsvcError
-from flightsvc.trackers import TRACKERS as TRACKER_NAMES
+from flightsvc.trackers import parse_tracker_spec
 
 if TYPE_CHECKING:
     from flightsvc.config import Config
@@ -464,7 +464,8 @@ def _add_run_options(run: argparse.ArgumentParser) -> None:
                      help="gimbal protocol [mavlink.flavour] (default: from the autopilot's heartbeat)")
     run.add_argument("--sysid", type=int, help="MAVLink system id [mavlink.sysid] (default: autopilot's)")
     run.add_argument("--compid", type=int, help="camera component id 100..105 [mavlink.compid]")
-    run.add_argument("--tracker", choices=sorted(TRACKER_NAMES), help="[tracker.name] (default csrt)")
+    run.add_argument("--tracker", type=_tracker_spec, metavar="TRACKER",
+                     help="[tracker.name] (default csrt; see `eval --help` for names and options)")
     run.add_argument("--mqtt", metavar="URL", help="publish tracks to mqtt://HOST:PORT [mqtt.url]")
     run.add_argument("--record", metavar="DIR", help="record the flight to DIR [record.dir]")
     run.add_argument("--signing-key-file", metavar="PATH",
@@ -478,6 +479,15 @@ def _add_run_options(run: argparse.ArgumentParser) -> None:
                      help="send LANDING_TARGET angles for precision landing on the tracked target")
     run.add_argument("--seed", type=int, help="synthetic scene seed [source.options.seed] (default 7)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
+
+
+def _tracker_spec(text: str) -> str:
+    """argparse type: a tracker name or ``NAME:key=value,...`` (checked, returned unchanged)."""
+    try:
+        parse_tracker_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -495,7 +505,7 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot",
                       help="mock autopilot flavour (default ardupilot)")
     demo.add_argument("--duration", type=float, default=20.0, help="flight seconds (default 20)")
-    demo.add_argument("--tracker", default="csrt", choices=sorted(TRACKER_NAMES))
+    demo.add_argument("--tracker", default="csrt", type=_tracker_spec, metavar="TRACKER")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(func=_cmd_demo)
 
@@ -514,7 +524,7 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="pace at the recorded rate (default: as fast as possible, no frame "
                           "dropped, deterministic)")
     rep.add_argument("--speed", type=float, default=1.0, help="with --realtime: speed factor")
-    rep.add_argument("--tracker", choices=sorted(TRACKER_NAMES),
+    rep.add_argument("--tracker", type=_tracker_spec, metavar="TRACKER",
                      help="tracker (default: the recording's, else csrt)")
     rep.add_argument("--out", metavar="DIR", help="record the replay (frames, tracks, geolocation, "
                                                   "telemetry) to DIR")
@@ -540,8 +550,10 @@ def _build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="run trackers over sequences and print OTB/Anti-UAV metrics")
     ev.add_argument("seq_dirs", nargs="+", metavar="SEQ_DIR",
                     help="sequence dirs/videos in any supported layout, or parents holding many")
-    ev.add_argument("--tracker", action="append", choices=sorted(TRACKER_NAMES),
-                    help="tracker to run (repeatable; default csrt)")
+    ev.add_argument("--tracker", action="append", type=_tracker_spec, metavar="TRACKER",
+                    help="tracker to run (repeatable; default csrt): csrt, kcf, fusion, fusion-star, "
+                         "frames, events, or a *-random variant; NAME:key=value,... sets FusionConfig "
+                         "fields, e.g. fusion-random:fusion=responses,interp=0.02")
     ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
     ev.add_argument("--json", help="write the metrics table as JSON")
     ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")

@@ -285,11 +285,12 @@ def _validate(cfg: Config) -> None:
     if cfg.source.driver not in known:
         raise ConfigError("source.driver", f"unknown driver {cfg.source.driver!r} "
                                            f"(installed: {', '.join(known)})")
-    from flightsvc.trackers import TRACKERS
+    from flightsvc.trackers import parse_tracker_spec
 
-    if cfg.tracker.name not in TRACKERS:
-        raise ConfigError("tracker.name", f"unknown tracker {cfg.tracker.name!r} "
-                                          f"(known: {', '.join(sorted(TRACKERS))})")
+    try:
+        parse_tracker_spec(cfg.tracker.name)
+    except ValueError as exc:
+        raise ConfigError("tracker.name", str(exc)) from None
     g = cfg.gimbal
     _check_range("gimbal.rate_hz", g.rate_hz, 1.0, 200.0)
     for name in ("kp", "ki", "kd", "max_integral_rate_rad_s"):

@@ -114,43 +114,88 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demo_mqtt(url: str | None) -> MqttConfig | None:
+    """``--mqtt URL`` → the publisher's config; a malformed URL is a usage error (exit 2), a
+    broker that is down is not (the flight goes on and the summary says so)."""
+    if url is None:
+        return None
+    from flightsvc.errors import ConfigError
+    from flightsvc.mqtt import MqttConfig, parse_mqtt_url
+
+    try:
+        return parse_mqtt_url(url, MqttConfig())
+    except ValueError as exc:
+        raise ConfigError("mqtt.url", str(exc)) from None
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     import asyncio
+    import math
 
     from flightsvc.closed_loop import run_closed_loop
-    from flightsvc.io.sequence import open_sequence
     from flightsvc.report import OverlayVideo, write_report
     from flightsvc.scenario import closed_loop_spec
-    from flightsvc.simexport import export_suite
-    from flightsvc.viz import write_contact_sheet
     from sim.mock_autopilot import Flavour
 
     out = Path(args.out)
     spec = closed_loop_spec()
-    print(f"1/3 closed-loop flight: camera component + mock autopilot ({args.flavour}) over MAVLink/UDP,"
-          f" {args.duration:.0f} s real time...")
+    mqtt = _demo_mqtt(args.mqtt)
+    steps = 1 if args.flight_only else 3
+    print(f"1/{steps} closed-loop flight: camera component + mock autopilot ({args.flavour}) over "
+          f"MAVLink/UDP, {args.duration:.0f} s real time"
+          + (f", publishing to {args.mqtt} (flightsvc/{mqtt.vehicle}/track, .../health)" if mqtt else "")
+          + "...")
     video = OverlayVideo(out / "flight.mp4", spec.width_px, spec.height_px, spec.fps)
     try:
         result = asyncio.run(run_closed_loop(Flavour.parse(args.flavour), duration_s=args.duration,
-                                             tracker=args.tracker, frame_sink=video))
+                                             tracker=args.tracker, frame_sink=video, mqtt=mqtt))
     finally:
         video.close()
     doc = write_report(result, out / "report")
     m = result.metrics
-    print(f"    track command ACK result {result.ack_result} (0 = accepted)")
+    print(f"    track command ACK result {result.ack_result} (0 = accepted) after "
+          f"{result.ack_latency_ms:.1f} ms")
     print(f"    target offset at command {m.initial_offset:.2f} of the image width; settled into "
           f"±{m.band:.0%} after {m.settling_s:.2f} s; overshoot {m.overshoot:.3f}")
-    print(f"    within ±{m.band:.0%} on {m.within_band_after_3s:.0%} of frames from 3 s on; "
+    late = (f"{m.within_band_after_3s:.0%} of frames from 3 s on" if math.isfinite(m.within_band_after_3s)
+            else "(the flight ended within 3 s of the command)")
+    print(f"    within ±{m.band:.0%}: {late}; "
           f"time on target {doc['time_on_target_s']:.1f} s of {doc['flight_after_command_s']:.1f} s")
+    acc = doc["tracking_accuracy"]
+    print(f"    tracking accuracy against the scene's truth: success AUC {acc['success_auc']:.3f}, "
+          f"precision@20px {acc['precision_20px']:.3f}, IoU>0.5 on {acc['success_rate_iou50']:.0%} "
+          f"of {acc['frames']} frames; tracking on {doc['tracking_fraction']:.0%} of frames")
     lat = doc["frame_processing_ms"]
     print(f"    frame→status/gimbal latency p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms; "
           f"status stream {result.status_rate_hz:.2f} Hz")
     counts = result.message_counts
     keys = ("HEARTBEAT", "COMMAND_ACK", "CAMERA_TRACKING_IMAGE_STATUS", "GIMBAL_MANAGER_SET_PITCHYAW",
             "GIMBAL_MANAGER_SET_ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS")
-    print("    messages: " + ", ".join(f"{k}={counts[k]}" for k in keys if k in counts))
-    print(f"    report → {out / 'report'}/ (summary.json, plots), "
+    print("    MAVLink messages in the mock autopilot's log (both ways): "
+          + ", ".join(f"{k}={counts[k]}" for k in keys if k in counts))
+    if mqtt is not None:
+        st = result.mqtt
+        if st is None or st.connects == 0:
+            why = st.last_error if st is not None and st.last_error else "no connection"
+            print(f"    MQTT: broker {args.mqtt} unreachable ({why}): nothing published; "
+                  f"the flight went on without it")
+        else:
+            print(f"    MQTT: {st.published} messages published to {args.mqtt} (tracks and health), "
+                  f"{st.dropped} dropped, connection lost {st.disconnects} times")
+    plots = ", ".join(Path(p).name for p in doc["plots"])
+    print(f"    report → {out / 'report'}/ (summary.json, {plots}), "
           f"video → {video.path} ({video.frames} frames)")
+    if args.flight_only:
+        print(f"demo done: results in {out}/")
+        return 0
+    _demo_suite(args, out)
+    return 0
+
+
+def _demo_suite(args: argparse.Namespace, out: Path) -> None:
+    from flightsvc.io.sequence import open_sequence
+    from flightsvc.simexport import export_suite
+    from flightsvc.viz import write_contact_sheet
 
     print("2/3 rendering the synthetic 'smoke' suite (HDR scene + event camera)...")
     stats = export_suite("smoke", out / "smoke", workers=2, progress=not args.quiet)
@@ -164,7 +209,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         png = write_contact_sheet(open_sequence(out / "smoke" / s.name), out / f"{s.name}.png")
         print(f"    {png}")
     print(f"demo done: results in {out}/")
-    return 0
 
 
 def _cmd_bench_esim(args: argparse.Namespace) -> int:
@@ -174,6 +218,29 @@ def _cmd_bench_esim(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in size.lower().split("x"))
         result = bench_esim(args.scene, width=w, height=h, frames=args.frames, repeats=args.repeats)
         print("\n".join(result.lines()))
+    return 0
+
+
+def _cmd_bench_service(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flightsvc.bench_service import ServiceBenchConfig, run_service_bench
+
+    w, h = args.size
+    cfg = ServiceBenchConfig(seconds=args.seconds, width=w, height=h, fps=args.fps,
+                             events=args.events, tracker=args.tracker, flavour=args.flavour,
+                             seed=args.seed, command_hz=args.command_hz, status_hz=args.status_hz,
+                             source_options=tuple(args.option or ()))
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            print(line, flush=True)
+
+    report = asyncio.run(run_service_bench(cfg, progress))
+    print("\n".join(report.lines()))
+    if args.json:
+        report.write_json(Path(args.json))
+        print(f"report → {args.json}")
     return 0
 
 
@@ -264,7 +331,7 @@ def _run_config(args: argparse.Namespace) -> Config:
         "mavlink.signing_key_file": args.signing_key_file,
         "mavlink.allow_sysids": tuple(args.allow_sysid) if args.allow_sysid else None,
         "tracker.name": args.tracker, "mqtt.url": args.mqtt, "record.dir": args.record,
-        "source.driver": args.source,
+        "source.driver": args.source, "metrics.listen": args.metrics,
     }
     options: dict[str, object] = {
         _input_option(driver): args.input, "seed": args.seed, "fps": args.fps,
@@ -325,13 +392,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = _run_config(args)
     comp = dataclasses.replace(component_config(cfg), follow_target_sysid=args.follow_target_sysid,
                                landing_target=args.landing_target)
+    from flightsvc.stats import parse_metrics_endpoint
+
     mqtt_cfg = _mqtt_config(cfg)
+    # checked by the config already; parsed here into the endpoint the service binds at start
+    metrics = parse_metrics_endpoint(cfg.metrics.listen) if cfg.metrics.listen else None
     source = _live_source(cfg)
-    svc = FlightService(comp, source, mqtt=mqtt_cfg, record_dir=cfg.record.dir)
-    log.info("camera component %d on %s, source %s, tracker %s%s%s", comp.component_id,
+    svc = FlightService(comp, source, mqtt=mqtt_cfg, record_dir=cfg.record.dir, metrics=metrics)
+    log.info("camera component %d on %s, source %s, tracker %s%s%s%s", comp.component_id,
              comp.mavlink_url, cfg.source.driver, comp.tracker,
              f", MQTT {cfg.mqtt.url}" if mqtt_cfg else "",
-             f", recording to {cfg.record.dir}" if cfg.record.dir else "")
+             f", recording to {cfg.record.dir}" if cfg.record.dir else "",
+             f", metrics on http://{metrics}/metrics" if metrics else "")
     if comp.signing_key is not None:
         log.info("MAVLink 2 signing on: unsigned or badly signed messages are refused")
     asyncio.run(_serve(svc.run(duration_s=args.duration)))
@@ -468,6 +540,9 @@ def _add_run_options(run: argparse.ArgumentParser) -> None:
                      help="[tracker.name] (default csrt; see `eval --help` for names and options)")
     run.add_argument("--mqtt", metavar="URL", help="publish tracks to mqtt://HOST:PORT [mqtt.url]")
     run.add_argument("--record", metavar="DIR", help="record the flight to DIR [record.dir]")
+    run.add_argument("--metrics", metavar="HOST:PORT",
+                     help="serve Prometheus metrics on http://HOST:PORT/metrics, e.g. "
+                          "127.0.0.1:9108 or [::1]:9108 [metrics.listen] (default: off)")
     run.add_argument("--signing-key-file", metavar="PATH",
                      help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
                           "(default: $FLIGHTSVC_MAVLINK_KEY; unset = no signing)")
@@ -506,6 +581,11 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="mock autopilot flavour (default ardupilot)")
     demo.add_argument("--duration", type=float, default=20.0, help="flight seconds (default 20)")
     demo.add_argument("--tracker", default="csrt", type=_tracker_spec, metavar="TRACKER")
+    demo.add_argument("--mqtt", metavar="URL",
+                      help="also publish tracks and health to mqtt://HOST:PORT (no broker needed "
+                           "otherwise; one that is down does not stop the demo)")
+    demo.add_argument("--flight-only", action="store_true",
+                      help="only the closed-loop flight and its report (skip the smoke suite)")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(func=_cmd_demo)
 
@@ -572,6 +652,32 @@ def _build_parser() -> argparse.ArgumentParser:
     b_trk.add_argument("--updates", type=int, help="timed updates per tracker (default: the bench's)")
     b_trk.add_argument("--crop-px", dest="crop_px", type=int, help="fusion search crop (default 64)")
     b_trk.set_defaults(func=_cmd_bench_tracker)
+    b_svc = bench_sub.add_parser(
+        "service", help="the whole service end to end: `flightsvc run` (synthetic camera) in a child "
+                        "process against the mock autopilot + GCS over UDP; ACK, frame→status/gimbal "
+                        "and tracker latencies, frames, events, CPU and peak RSS")
+    b_svc.add_argument("--seconds", type=float, default=20.0,
+                       help="measured steady window after the track command (default 20)")
+    b_svc.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                       help="synthetic camera size (default 640x480)")
+    b_svc.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
+    b_svc.add_argument("--events", action=argparse.BooleanOptionalAction, default=True,
+                       help="simulate the event camera too (default: on)")
+    b_svc.add_argument("--tracker", default="fusion", type=_tracker_spec, metavar="TRACKER",
+                       help="tracker name or NAME:key=value,... (default fusion)")
+    b_svc.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot",
+                       help="mock autopilot and gimbal protocol (default ardupilot)")
+    b_svc.add_argument("--seed", type=int, default=7, help="closed-loop scene seed (default 7)")
+    b_svc.add_argument("--command-hz", dest="command_hz", type=float, default=10.0,
+                       help="COMMAND_LONGs (REQUEST_MESSAGE) per second while tracking (default 10)")
+    b_svc.add_argument("--status-hz", dest="status_hz", type=float,
+                       help="CAMERA_TRACKING_IMAGE_STATUS rate the GCS asks for (default: --fps)")
+    b_svc.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
+                       help="synthetic driver option for the service, e.g. esim_substeps=16 "
+                            "(repeatable)")
+    b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    b_svc.set_defaults(func=_cmd_bench_service)
 
     train = sub.add_parser("train", help="train models")
     train_sub = train.add_subparsers(dest="train_command", required=True, metavar="MODEL")
@@ -616,8 +722,21 @@ class _JsonFormatter(logging.Formatter):
         return json.dumps(doc)
 
 
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever ``sys.stderr`` is at emit time (not the stream of when ``main`` ran), so
+    a later redirection or a closed capture (``main`` called in-process, as tests do) is followed."""
+
+    @property
+    def stream(self) -> object:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: object) -> None:
+        pass
+
+
 def _setup_logging(verbose: bool, as_json: bool) -> None:
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler.setFormatter(_JsonFormatter() if as_json else
                          logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
     root = logging.getLogger()

@@ -5,6 +5,11 @@ track command at :data:`flightsvc.scenario.COMMAND_TIME_S` with the target's box
 would draw it; the gimbal commands move the mock gimbal, whose reported attitude moves the
 rendered view (the ``synthetic`` driver follows the attitude the autopilot reports).
 :func:`loop_metrics` turns the per-frame log into settling time and overshoot.
+
+With ``mqtt=`` the service also publishes tracks and health to that broker (``flightsvc demo
+--mqtt URL``); an unreachable broker never stops the flight, :attr:`ClosedLoopResult.mqtt` says
+what was published. ``during=`` runs a coroutine alongside the flight once the track command is
+accepted (end-to-end tests use it to kill the broker, send MQTT commands, ...).
 """
 
 from __future__ import annotations
@@ -12,8 +17,10 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,9 +29,16 @@ from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.scenario import COMMAND_TIME_S, closed_loop_mock_config, closed_loop_spec
 from sim.mock_autopilot import Direction, Flavour, MockAutopilot, MockAutopilotRunner, Recorder
 
-__all__ = ["ClosedLoopResult", "LoopMetrics", "loop_metrics", "run_closed_loop"]
+if TYPE_CHECKING:
+    from flightsvc.mqtt import MqttConfig, MqttStats
+
+__all__ = ["ClosedLoopResult", "DuringFlight", "LoopMetrics", "loop_metrics", "run_closed_loop"]
 
 CAMERA_IDS = (1, 100)
+
+DuringFlight = Callable[[FlightService, MockAutopilotRunner], Awaitable[None]]
+"""``during(service, runner)``: run alongside the flight from the accepted track command on
+(``runner.mock`` is the autopilot, ``runner.mock.gcs`` its ground station)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,6 +67,10 @@ class ClosedLoopResult:
     status_rate_hz: float
     """CAMERA_TRACKING_IMAGE_STATUS rate the GCS received after asking for 2 Hz (NaN: < 2 messages)."""
     status_span_s: float
+    mqtt: MqttStats | None = None
+    """The service's MQTT counters at the end of the flight (``None``: no ``mqtt=``)."""
+    ack_latency_ms: float = math.nan
+    """Track command first sent → its final COMMAND_ACK, at the ground station (NaN: no ACK)."""
 
 
 def _errors(records: list[FrameRecord], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -97,15 +115,32 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+async def _alongside(flight: asyncio.Task[None], side: Awaitable[None]) -> None:
+    """Wait for ``flight`` and ``side`` together, each to its end; the first to fail raises (``side``
+    is then cancelled, ``flight`` is left to the caller)."""
+    task = asyncio.ensure_future(side)
+    try:
+        await asyncio.wait({flight, task}, return_when=asyncio.FIRST_EXCEPTION)
+        if task.done():
+            task.result()
+        await flight
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+
 async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float = 9.0,
                           tracker: str = "csrt", offset_norm: float = 0.33,
                           follow_target_sysid: int | None = None,
                           landing_target: bool = False, frame_sink: FrameSink | None = None,
                           events: bool = False, record_dir: Path | None = None,
+                          mqtt: MqttConfig | None = None, during: DuringFlight | None = None,
                           ) -> ClosedLoopResult:
     """Fly ``duration_s`` of the closed-loop scenario; the track command goes out at 1.5 s.
     ``events`` simulates the event camera too (the fusion trackers use it); ``record_dir``
-    records the flight."""
+    records the flight; ``mqtt`` publishes tracks and health there (a broker that is down only
+    shows in :attr:`ClosedLoopResult.mqtt`); ``during`` runs alongside the flight after the
+    command's ACK, and the flight's end waits for it (its failure fails the run)."""
     spec = closed_loop_spec(seed=seed)
     mock = MockAutopilot(closed_loop_mock_config(spec, flavour, offset_norm=offset_norm))
     port = _free_udp_port()
@@ -113,9 +148,10 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
                                         follow_target_sysid=follow_target_sysid,
                                         landing_target=landing_target),
                         SyntheticSource(spec=spec, events=events, realtime=True),
-                        frame_sink=frame_sink, record_dir=record_dir,
+                        frame_sink=frame_sink, record_dir=record_dir, mqtt=mqtt,
                         record_info={"scene": spec.name, "seed": seed})
     ack: int | None = None
+    ack_latency_ms = math.nan
     command_t_us = 0
     async with MockAutopilotRunner(mock, f"udpin://127.0.0.1:{port}") as runner:
         flight = asyncio.create_task(app.run(duration_s=duration_s), name="camera-app")
@@ -139,9 +175,14 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
             handle = gcs.track_rectangle(CAMERA_IDS, x / W, y / H, (x + w) / W, (y + h) / H)
             await runner.wait_command(handle, timeout_s=5.0)
             ack = handle.result
+            if handle.ack_us is not None and handle.sent_us:
+                ack_latency_ms = (handle.ack_us - handle.sent_us[0]) / 1e3
+            if during is not None:
+                await _alongside(flight, during(app, runner))
             await flight
         finally:
             flight.cancel()
+            await asyncio.gather(flight, return_exceptions=True)
     times = [m.t_us for m in mock.recorder.messages("CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)]
     span_s = (times[-1] - times[0]) / 1e6 if len(times) > 1 else 0.0
     return ClosedLoopResult(
@@ -150,4 +191,5 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
         width=spec.width_px, height=spec.height_px, message_counts=dict(mock.recorder.counts()),
         metrics=loop_metrics(app.records, command_t_us, spec.width_px, spec.height_px),
         status_rate_hz=(len(times) - 1) / span_s if span_s > 0 else math.nan, status_span_s=span_s,
+        mqtt=app.mqtt_stats, ack_latency_ms=ack_latency_ms,
     )

@@ -16,6 +16,14 @@ one ``asyncio.TaskGroup`` of named tasks:
   when there is a link; ``mqtt`` with ``mqtt=``; ``health`` (a snapshot every second);
 * the recorder writes in its own thread behind a bounded queue (``record_dir=``).
 
+Metrics (:attr:`FlightService.stats`, a :class:`~flightsvc.stats.ServiceStats`) are observed where
+things happen: ``capture`` (frame arrival in the driver's slot → taken by ``frames``), ``events``
+(the frame's event packet assembled), ``track`` (tracker update, in the worker), ``frame_to_status``
+and ``frame_to_gimbal`` (frame arrival → the first CAMERA_TRACKING_IMAGE_STATUS / gimbal setpoint
+that carries that frame's result goes out), ``ack`` (COMMAND_LONG decoded → its COMMAND_ACK sent).
+Counters, link and tracker gauges and CPU time by part are collected from their owners before each
+health snapshot and scrape; ``metrics=`` serves them to Prometheus for the service's lifetime.
+
 Nothing on the loop waits for perception or disk, so heartbeats and COMMAND_ACKs keep their
 timing whatever the tracker costs. Vehicle and gimbal telemetry is applied frame-synchronously:
 what has arrived when a frame is taken is the state its geolocation uses (not what arrives while
@@ -55,7 +63,9 @@ from typing import TYPE_CHECKING, Self, TypeVar
 import numpy as np
 
 from flightsvc.drivers import (
+    ArrivalTimedSource,
     CameraModel,
+    CpuAccountedSource,
     DriverError,
     EventSource,
     FrameSource,
@@ -69,6 +79,7 @@ from flightsvc.drivers import (
 from flightsvc.errors import ConfigError
 from flightsvc.recording import CommandKind, RecordedCommand
 from flightsvc.replay import CommandOrigin, Playback, ReplayInputs
+from flightsvc.stats import MetricsEndpoint, ServiceStats, serve_prometheus
 from flightsvc.synthetic import gimbal_attitude_from_state
 from flightsvc.trackers import make_tracker
 from mav_bridge import (
@@ -101,7 +112,14 @@ from mav_bridge import (
 )
 from mav_bridge import TrackState as MavTrackState
 from mav_bridge.geo import quat_to_euler_zyx
-from mav_bridge.messages import MavCmd, MavMessage, as_gimbal_device_attitude_status, command_long
+from mav_bridge.messages import (
+    MavCmd,
+    MavMessage,
+    MsgId,
+    as_gimbal_device_attitude_status,
+    as_heartbeat,
+    command_long,
+)
 from mav_bridge.targets import (
     LandingFlavour,
     TargetOutputs,
@@ -114,7 +132,7 @@ from perception.tracking import Tracker
 from perception.types import BoxPx, Frame, Observation, TrackResult, TrackState
 
 if TYPE_CHECKING:
-    from flightsvc.mqtt import MqttConfig, MqttPublisher
+    from flightsvc.mqtt import MqttConfig, MqttPublisher, MqttStats
 
 __all__ = ["CameraApp", "ComponentConfig", "FlightService", "FrameRecord", "FrameSink", "monotonic_us"]
 
@@ -122,6 +140,8 @@ log = logging.getLogger(__name__)
 
 GIMBAL_DEVICE_ATTITUDE_STATUS_ID = 285
 DEFAULT_POINT_RADIUS_NORM = 0.05
+HEARTBEAT_FRESH_S = 3.0
+"""The MAVLink link counts as up while the autopilot's last heartbeat is at most this old."""
 DEFAULT_OUTBOUND_SYSID = 1
 _OUTBOUND_KINDS = frozenset({LinkKind.UDP_OUT, LinkKind.TCP_OUT})
 
@@ -229,10 +249,12 @@ class FlightService:
                  tracker_factory: Callable[[str], Tracker] = make_tracker,
                  clock: Callable[[], int] = monotonic_us, frame_sink: FrameSink | None = None,
                  mqtt: MqttConfig | None = None, record_dir: Path | None = None,
-                 record_info: Mapping[str, object] | None = None) -> None:
+                 record_info: Mapping[str, object] | None = None,
+                 metrics: MetricsEndpoint | None = None) -> None:
         """``source`` is entered by :meth:`run`; ``replay`` feeds recorded telemetry and commands
         (:mod:`flightsvc.replay`); ``record_dir`` records the flight (canonical format, with
-        ``record_info`` added to ``meta.json`` ``info``)."""
+        ``record_info`` added to ``meta.json`` ``info``); ``metrics`` serves :attr:`stats` on
+        ``http://HOST:PORT/metrics`` while it runs (port 0: a free one, see :attr:`metrics_port`)."""
         link_cfg = parse_link_url(config.mavlink_url) if config.mavlink_url is not None else None
         if config.system_id is None and link_cfg is not None and link_cfg.kind in _OUTBOUND_KINDS:
             # On an outbound link nothing arrives until we send, so we cannot wait for the
@@ -250,6 +272,7 @@ class FlightService:
         self._frame_sink = frame_sink
         self._mqtt_config = mqtt
         self._mqtt: MqttPublisher | None = None
+        self._mqtt_last: MqttPublisher | None = None  # kept after the run for its stats
         self._record_dir = record_dir
         self._record_info = dict(record_info or {})
         self._recorder: _RecorderThread | None = None
@@ -278,6 +301,22 @@ class FlightService:
         self._runner: asyncio.Task[None] | None = None
         self.errors = 0
         self.last_health: dict[str, object] | None = None
+        self.stats = ServiceStats()
+        """Latency histograms, counters, gauges and CPU time (:mod:`flightsvc.stats`)."""
+        self.stats.add_collector(self._collect_stats)
+        self._metrics_endpoint = metrics
+        self._metrics_port: int | None = None
+        self._taken_ns = 0
+        """When the frames task took the current frame from the source (``time.monotonic_ns``)."""
+        self._origin_ns = 0
+        """When the current frame arrived from the camera (its slot), else when it was taken."""
+        self._status_origin_ns: int | None = None
+        """Arrival of the frame whose result the tracking status holds, until a status carried it."""
+        self._gimbal_origin_ns: int | None = None
+        """Arrival of the frame the gimbal's rate command comes from, until a setpoint carried it."""
+        self._setpoints_seen = 0
+        self._autopilot_hb_ns: int | None = None
+        self._perception_cpu_s = 0.0
 
     # ------------------------------------------------------------------ what tests and tools read
 
@@ -311,12 +350,25 @@ class FlightService:
     def gimbal(self) -> GimbalController:
         return self._parts().gimbal
 
+    @property
+    def metrics_port(self) -> int | None:
+        """The Prometheus endpoint's bound port while it serves (``None``: no endpoint)."""
+        return self._metrics_port
+
     def component_geo(self) -> GeoStatusInput | None:
         """The latest target geolocation sent in CAMERA_TRACKING_GEO_STATUS (None when unknown)."""
         return self._last_geo
 
+    @property
+    def mqtt_stats(self) -> MqttStats | None:
+        """The MQTT publisher's counters (live, or as it ended); ``None`` without MQTT or before it
+        started."""
+        return self._mqtt_last.stats if self._mqtt_last is not None else None
+
     def health(self) -> dict[str, object]:
-        """The health message: tracker state, frame timing, source/link/recorder drop counters."""
+        """The health message: tracker state, frame timing, source/link/recorder drop counters,
+        and :meth:`ServiceStats.snapshot` (``latency_ms``, ``counters``, ``links``,
+        ``tracker_state``, ``queues``, ``cpu_s``; schema in docs/ARCHITECTURE.md)."""
         recs = list(self._history)[-40:]
         last = self._track.last
         cam = self._camera
@@ -337,7 +389,47 @@ class FlightService:
             "gimbal": ({"state": cam.gimbal.state.name, "setpoints": cam.gimbal.stats.setpoints_sent}
                        if cam is not None else None),
             "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
+            **self.stats.snapshot(),
         }
+
+    def _collect_stats(self) -> None:
+        """Mirror what other objects count into :attr:`stats` (runs before each snapshot/scrape)."""
+        st = self.stats
+        src = self.source.stats
+        st.set_counter("frames_received", src.frames_received)
+        st.set_counter("frames_dropped", src.frames_dropped)
+        st.set_counter("event_packets", src.event_packets_received)
+        st.set_counter("event_packets_dropped", src.event_packets_dropped)
+        st.set_counter("events_dropped", src.events_dropped)
+        st.set_counter("frame_errors", self.errors)
+        codec = self.codec.stats
+        st.set_counter("mavlink_decoded", codec.decoded)
+        st.set_counter("mavlink_bad_crc", codec.bad_crc)
+        st.set_counter("mavlink_garbage_bytes", codec.garbage_bytes)
+        st.set_counter("mavlink_unsigned_refused", codec.unsigned_refused)
+        if self._recorder is not None:
+            st.set_counter("recorder_dropped", self._recorder.dropped)
+            st.set_queue_depth("recorder", self._recorder.depth)
+        pub = self._mqtt_last  # its counters stay readable after the publisher closed
+        if pub is not None:
+            mq = pub.stats
+            st.set_counter("mqtt_published", mq.published)
+            st.set_counter("mqtt_dropped", mq.dropped)
+            st.set_counter("mqtt_reconnects", max(mq.connects - 1, 0))
+            st.set_queue_depth("mqtt", pub.queued)
+        if self._mqtt_config is not None:
+            st.set_link("mqtt", self._mqtt is not None and self._mqtt.connected)
+        if self.link_config is not None:
+            hb = self._autopilot_hb_ns
+            st.set_link("mavlink", hb is not None
+                        and time.monotonic_ns() - hb <= HEARTBEAT_FRESH_S * 1e9)
+        last = self._track.last
+        st.set_tracker_state(last.state if last is not None else TrackState.IDLE)
+        st.set_cpu_seconds("process", time.process_time())
+        st.set_cpu_seconds("perception", self._perception_cpu_s)
+        if isinstance(self.source, CpuAccountedSource):
+            for part, seconds in self.source.cpu_seconds().items():
+                st.set_cpu_seconds(f"source_{part}", seconds)
 
     # ------------------------------------------------------------------ running
 
@@ -386,8 +478,18 @@ class FlightService:
 
     async def _run(self) -> None:
         async with contextlib.AsyncExitStack() as stack:
+            ep = self._metrics_endpoint
+            if ep is not None:  # first: a port that cannot be bound fails the start at once
+                try:
+                    server = await stack.enter_async_context(
+                        serve_prometheus(self.stats, ep.host, ep.port))
+                except OSError as exc:
+                    raise ConfigError("metrics.listen", f"cannot serve metrics on {ep}: "
+                                                        f"{exc.strerror or exc}") from None
+                self._metrics_port = server.port
+                stack.callback(setattr, self, "_metrics_port", None)
             await stack.enter_async_context(self.source)
-            obs_iter = observations(self.source, self.events)
+            obs_iter = observations(self.source, self.events, on_frame=self._on_frame)
             stack.push_async_callback(obs_iter.aclose)
             first = await self._next(obs_iter)
             if first is None:
@@ -399,7 +501,7 @@ class FlightService:
             self._perception = ThreadPoolExecutor(1, thread_name_prefix="perception")
             stack.callback(self._perception.shutdown, wait=False, cancel_futures=True)
             # load the tracker's libraries and weights now, not on the operator's first command
-            self._perception.submit(self._build_tracker)
+            self._perception.submit(self._in_perception, self._build_tracker)
             if self.link_config is not None:
                 self._link = await stack.enter_async_context(open_transport(self.link_config,
                                                                              self.codec))
@@ -428,11 +530,28 @@ class FlightService:
             finally:
                 self._ready = False
 
+    def _on_frame(self, frame: Frame) -> None:  # noqa: ARG002 - observations() callback
+        """A frame was just taken from the source: the ``capture`` latency and the frame's origin."""
+        self._taken_ns = time.monotonic_ns()
+        arrival = (self.source.frame_arrival_ns if isinstance(self.source, ArrivalTimedSource)
+                   else None)
+        if arrival is not None and arrival <= self._taken_ns:
+            self.stats.observe("capture", (self._taken_ns - arrival) / 1e6)
+            self._origin_ns = arrival
+        else:
+            self._origin_ns = self._taken_ns
+
     async def _next(self, obs_iter: AsyncGenerator[Observation, None]) -> Observation | None:
         try:
-            return await anext(obs_iter, None)
+            obs = await anext(obs_iter, None)
         except SourceStalledError as exc:
             raise DriverError(self.source.name, str(exc)) from None
+        if obs is not None:
+            self.stats.inc("frames")
+            if obs.events is not None:
+                self.stats.observe("events", (time.monotonic_ns() - self._taken_ns) / 1e6)
+                self.stats.inc("events", len(obs.events))
+        return obs
 
     async def _serve(self, obs_iter: AsyncGenerator[Observation, None], first: Observation,
                      playback: Playback | None) -> None:
@@ -488,10 +607,22 @@ class FlightService:
         for msg in msgs:
             link.send(msg, source=source)
             self._record_mavlink(msg)
+            if self._status_origin_ns is not None \
+                    and msg.get_msgId() == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
+                self.stats.observe("frame_to_status",
+                                   (time.monotonic_ns() - self._status_origin_ns) / 1e6)
+                self._status_origin_ns = None
 
     def _send_gimbal(self, msgs: list[MavMessage]) -> None:
         if self.config.gimbal_control:
             self._send(msgs, self.gimbal.source)
+            sent = self.gimbal.stats.setpoints_sent
+            if sent != self._setpoints_seen:
+                self._setpoints_seen = sent
+                if self._gimbal_origin_ns is not None and self._link is not None:
+                    self.stats.observe("frame_to_gimbal",
+                                       (time.monotonic_ns() - self._gimbal_origin_ns) / 1e6)
+                    self._gimbal_origin_ns = None
 
     def _record_mavlink(self, msg: MavMessage, t_us: int | None = None) -> None:
         """Live link traffic into the recording at ``t_us`` (frames' clock; default now). A
@@ -507,11 +638,19 @@ class FlightService:
     async def _rx_loop(self, link: MavlinkTransport) -> None:
         follower = self.source if isinstance(self.source, GimbalFollower) else None
         while True:
-            msg = await link.recv()
+            msg, rx_ns = await link.recv_timed()
             now = self._clock()
             frame_us = self._frame_time_us(now)
             self._record_mavlink(msg, frame_us)
-            self._send(self.component.handle(msg, now), self.component.source)
+            replies = self.component.handle(msg, now)
+            self._send(replies, self.component.source)
+            if any(m.get_msgId() == MsgId.COMMAND_ACK for m in replies):
+                self.stats.observe("ack", (time.monotonic_ns() - rx_ns) / 1e6)
+            hb = as_heartbeat(msg)
+            autopilot = self.component.autopilot
+            if hb is not None and autopilot is not None and hb.probably_vehicle \
+                    and hb.src_system == autopilot.src_system:
+                self._autopilot_hb_ns = rx_ns
             self._send_gimbal(self.gimbal.handle(msg, now))
             if self._replay is None:  # a replay's vehicle and gimbal are the recorded ones
                 self._telemetry_in.append((frame_us, msg))
@@ -579,7 +718,7 @@ class FlightService:
 
         assert self._mqtt_config is not None
         async with MqttPublisher(self._mqtt_config, health_source=self.health) as pub:
-            self._mqtt = pub
+            self._mqtt = self._mqtt_last = pub
             try:
                 async for cmd in pub.commands():
                     now = self._clock()
@@ -628,6 +767,8 @@ class FlightService:
                 self._stop_track(now_us)
 
     def _stop_track(self, now_us: int) -> None:
+        self.stats.inc("commands")
+        self._status_origin_ns = self._gimbal_origin_ns = None
         tr = self._track
         tr.tracker = None
         tr.pending = (CommandKind.STOP, None)
@@ -642,6 +783,8 @@ class FlightService:
 
     def _start_track(self, box: BoxPx, *, point: bool, now_us: int) -> None:
         log.info("track %s %s", "point" if point else "rectangle", box)
+        self.stats.inc("commands")
+        self._status_origin_ns = self._gimbal_origin_ns = None
         tr = self._track
         tr.pending = (CommandKind.POINT if point else CommandKind.RECTANGLE, box)
         tr.generation += 1
@@ -692,7 +835,7 @@ class FlightService:
             t0 = self._clock()
             state_us = self._take_telemetry(obs.t_us, t0, playback)
             try:
-                await self._process(obs, t0, state_us)
+                await self._process(obs, t0, state_us, self._origin_ns)
             except Exception:  # the per-frame boundary: one bad frame must not stop the service
                 self.errors += 1
                 log.exception("processing the frame at %d us failed", obs.t_us)
@@ -709,11 +852,25 @@ class FlightService:
         return tracker
 
     async def _perceive(self, fn: Callable[..., T], *args: object) -> T:
-        """Run ``fn(*args)`` in the perception worker thread."""
+        """Run ``fn(*args)`` in the perception worker thread (its CPU time counted)."""
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._perception, fn, *args)
+        return await loop.run_in_executor(self._perception, self._in_perception, fn, *args)
 
-    async def _process(self, obs: Observation, t0: int, state_us: int) -> None:
+    def _in_perception(self, fn: Callable[..., T], *args: object) -> T:
+        """Perception thread: ``fn(*args)``, adding the thread's CPU time to the account (the one
+        worker thread is the only writer)."""
+        cpu0 = time.thread_time()
+        try:
+            return fn(*args)
+        finally:
+            self._perception_cpu_s += time.thread_time() - cpu0
+
+    def _update_tracker(self, tracker: Tracker, obs: Observation) -> TrackResult:
+        """Perception thread: one tracker update, timed into the ``track`` stage."""
+        with self.stats.timed("track"):
+            return tracker.update(obs)
+
+    async def _process(self, obs: Observation, t0: int, state_us: int, origin_ns: int) -> None:
         assert obs.frame is not None
         tr = self._track
         command = self._take_command(obs.t_us)
@@ -726,10 +883,10 @@ class FlightService:
                 tr.tracker = tracker
             result = TrackResult(obs.t_us, command.box, 1.0, TrackState.TRACKING)
         elif tr.tracker is not None:
-            result = await self._perceive(tr.tracker.update, obs)
+            result = await self._perceive(self._update_tracker, tr.tracker, obs)
         now = self._clock()
         tr.last = result
-        fix = self._publish(result, now, state_us, t0)
+        fix = self._publish(result, now, state_us, t0, origin_ns)
         truth = truth_of(self.source, obs.t_us)
         pitch_yaw = truth.gimbal_pitch_yaw_rad if truth is not None else None
         if pitch_yaw is None:
@@ -769,17 +926,20 @@ class FlightService:
         return TrackStatusInput(now_us, state, (x, y, bw, bh))
 
     def _publish(self, result: TrackResult | None, now_us: int, state_us: int,
-                 taken_us: int) -> GeoFix | None:
+                 taken_us: int, origin_ns: int) -> GeoFix | None:
         """Tracker result → tracking status, gimbal step and geolocation; returns the geo fix.
 
         ``now_us`` is our clock (status, gimbal, outputs); ``state_us`` the frames'-clock time the
         vehicle and gimbal state is as of (:meth:`_take_telemetry`), which is when the frame was
         taken, ``taken_us``, on our clock: geolocation runs on the former (so a replay repeats it
-        exactly), what goes out is stamped with the latter."""
+        exactly), what goes out is stamped with the latter. ``origin_ns`` (monotonic) is when the
+        frame arrived: the status and the setpoint carrying this result are timed from it."""
         if result is None or self._track.tracker is None:
             return None
         k = self.intrinsics
         box = result.box
+        # a later frame's result supersedes one that has not gone out yet
+        self._status_origin_ns = self._gimbal_origin_ns = origin_ns
         if box is None or result.state is TrackState.LOST:
             self.component.update_track(TrackStatusInput(now_us, MavTrackState.ERROR))
             self.component.update_geo(None)
@@ -884,6 +1044,11 @@ class _RecorderThread:
             self._q.put_nowait(item)
         except queue.Full:
             self.dropped += 1
+
+    @property
+    def depth(self) -> int:
+        """Items waiting to be written."""
+        return self._q.qsize()
 
     def frame(self, item: _FrameItem) -> None:
         self._put(item)

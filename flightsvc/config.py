@@ -14,7 +14,9 @@ Sections and defaults (a missing file section or key takes its default; no file 
                 vehicle = "drone1", username, password, tls = false, ca_file
     [record]    dir (default: not recording), events_flush_interval_ms = 200.0
     [log]       json = false, level = "INFO"
-    [health]    prometheus_port (default: no endpoint), interval_s = 1.0
+    [health]    interval_s = 1.0 (health snapshot period: MQTT ``.../health``, logs)
+    [metrics]   listen ("HOST:PORT", e.g. "127.0.0.1:9108": Prometheus text on
+                ``http://HOST:PORT/metrics``; default: no endpoint)
 
 Relative paths in a file are relative to the file's directory. Every field can be overridden by
 its dotted key (:func:`apply_overrides`, e.g. from ``--set mavlink.url=...``); CLI strings are
@@ -49,6 +51,7 @@ __all__ = [
     "HealthConfig",
     "LogConfig",
     "MavlinkConfig",
+    "MetricsConfig",
     "MqttConfig",
     "RecordConfig",
     "SourceConfig",
@@ -128,9 +131,14 @@ class LogConfig:
 
 @dataclass(frozen=True, slots=True)
 class HealthConfig:
-    prometheus_port: int | None = None
-    """``None``: no Prometheus endpoint."""
     interval_s: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class MetricsConfig:
+    listen: str | None = None
+    """``HOST:PORT`` of the Prometheus endpoint (``flightsvc.stats.parse_metrics_endpoint``);
+    ``None``: none."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +151,7 @@ class Config:
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
 
 _SECTIONS: dict[str, type[Any]] = get_type_hints(Config)
@@ -316,8 +325,14 @@ def _validate(cfg: Config) -> None:
     if cfg.log.level not in _LOG_LEVELS:
         raise ConfigError("log.level", f"expected one of {', '.join(_LOG_LEVELS)}, "
                                        f"got {cfg.log.level!r}")
-    _check_range("health.prometheus_port", cfg.health.prometheus_port, 1, 65535)
     _check_positive("health.interval_s", cfg.health.interval_s)
+    if cfg.metrics.listen is not None:
+        from flightsvc.stats import parse_metrics_endpoint
+
+        try:
+            parse_metrics_endpoint(cfg.metrics.listen)
+        except ValueError as exc:
+            raise ConfigError("metrics.listen", str(exc)) from None
 
 
 # ------------------------------------------------------------------------------ building
@@ -498,4 +513,5 @@ def component_config(config: Config) -> ComponentConfig:
         signing_key=load_signing_key(m.signing_key_file),
         allowed_system_ids=frozenset(m.allow_sysids) if m.allow_sysids else None,
         release_after_lost_s=g.release_after_lost_s, max_rate_rad_s=math.radians(g.max_rate_deg_s),
+        health_interval_s=config.health.interval_s,
     )

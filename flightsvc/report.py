@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +14,10 @@ import numpy.typing as npt
 
 from flightsvc.closed_loop import ClosedLoopResult
 from flightsvc.component import FrameRecord
+from perception.metrics import score_sequence
 from perception.types import Frame, TrackState
 
-__all__ = ["OverlayVideo", "summary", "write_plots", "write_report"]
+__all__ = ["OverlayVideo", "summary", "tracking_accuracy", "write_plots", "write_report"]
 
 GREEN = (0, 220, 0)
 RED = (0, 0, 255)
@@ -75,19 +76,35 @@ def _series(result: ClosedLoopResult) -> dict[str, npt.NDArray[np.float64]]:
     }
 
 
+def tracking_accuracy(result: ClosedLoopResult) -> dict[str, float | int]:
+    """The tracker's boxes against the scene's truth from the command frame on (OTB-style: the
+    command frame, where the tracker starts, and frames without the target in view are not
+    scored; a frame with no tracker box scores IoU 0)."""
+    recs = [r for r in result.records if r.t_us >= result.command_t_us]
+    nan = (math.nan,) * 4
+    pred = np.array([r.track_box or nan for r in recs], dtype=np.float64).reshape(-1, 4)
+    gt = np.array([r.truth_box or nan for r in recs], dtype=np.float64).reshape(-1, 4)
+    scores = score_sequence(pred, gt)
+    return {"success_auc": scores.auc, "precision_20px": scores.precision_20,
+            "success_rate_iou50": scores.success_rate, "frames": scores.n_frames}
+
+
 def summary(result: ClosedLoopResult) -> dict[str, Any]:
-    """The numbers the demo prints: loop metrics, time on target, latencies, message counts."""
+    """The numbers the demo prints: loop metrics, tracking accuracy, time on target, latencies,
+    message counts (MAVLink in the mock autopilot's log, MQTT published)."""
     s = _series(result)
     t = s["t_s"]
     dt = np.diff(t, append=t[-1])
     on_target = (t >= 0) & (s["error"] <= result.metrics.band)
     tracking = [r.state in (TrackState.TRACKING, TrackState.REDETECTED)
                 for r in result.records if r.t_us >= result.command_t_us]
-    ms = s["process_ms"]
+    ms = s["process_ms"][t >= 0]  # while tracking: before the command no tracker runs
     return {
         "flavour": result.flavour.name.lower(),
         "ack_result": result.ack_result,
+        "ack_latency_ms": result.ack_latency_ms,
         "loop": asdict(result.metrics),
+        "tracking_accuracy": tracking_accuracy(result),
         "time_on_target_s": float(dt[on_target].sum()),
         "flight_after_command_s": float(t[-1]) if t.size else 0.0,
         "tracking_fraction": float(np.mean(tracking)) if tracking else math.nan,
@@ -95,6 +112,8 @@ def summary(result: ClosedLoopResult) -> dict[str, Any]:
                                 "p99": float(np.percentile(ms, 99))},
         "status_rate_hz": result.status_rate_hz,
         "messages": result.message_counts,
+        "mqtt": (None if result.mqtt is None else
+                 {f.name: getattr(result.mqtt, f.name) for f in fields(result.mqtt)}),
     }
 
 
@@ -135,9 +154,9 @@ def write_plots(result: ClosedLoopResult, out_dir: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.hist(s["process_ms"], bins=40)
+    ax.hist(s["process_ms"][s["t_s"] >= 0], bins=40)
     ax.set(xlabel="frame → status/gimbal command latency (ms)", ylabel="frames",
-           title="Per-frame processing latency (render + track + publish)")
+           title="Per-frame processing latency from the track command on (track + publish)")
     ax.grid(alpha=0.3)
     paths.append(out_dir / "latency_hist.png")
     fig.tight_layout()

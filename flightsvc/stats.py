@@ -10,11 +10,15 @@ One :class:`ServiceStats` per service holds everything:
   :meth:`ServiceStats.set_counter` to mirror a counter another object owns (the MAVLink codec,
   the MQTT publisher, the driver queues), typically from a collector registered with
   :meth:`ServiceStats.add_collector` that runs just before every snapshot and scrape;
-- **gauges**: link up/down per link, the tracker state, queue depths.
+- **gauges**: link up/down per link, the tracker state, queue depths;
+- **CPU time** by part (:meth:`ServiceStats.set_cpu_seconds`: the whole process, the tracker's
+  worker thread, a simulated camera's rendering), so a reader can tell where the CPU goes.
 
 :meth:`ServiceStats.snapshot` is the small JSON-ready dict for the health message (p50/p99 exact
 over the most recent observations of each stage); :meth:`ServiceStats.render_prometheus` is the
 text exposition format 0.0.4; :func:`serve_prometheus` serves it on ``GET /metrics``.
+:func:`scrape_metrics` and :class:`MetricsReading` read an endpoint back (``flightsvc bench
+service`` takes the service's stage histograms from its child process that way).
 
 Threads: every method may be called from any thread (the perception worker observes from its own
 thread while the event loop renders). Histograms and the registry take a short lock per call, so a
@@ -51,11 +55,13 @@ __all__ = [
     "HistogramSnapshot",
     "LatencyHistogram",
     "MetricsEndpoint",
+    "MetricsReading",
     "PrometheusServer",
     "ServiceStats",
     "bucket_quantile",
     "nearest_rank_quantile",
     "parse_metrics_endpoint",
+    "scrape_metrics",
     "serve_prometheus",
 ]
 
@@ -171,6 +177,17 @@ class HistogramSnapshot:
         """Exact over the recent window (see :func:`nearest_rank_quantile`)."""
         return nearest_rank_quantile(self.recent_ms, q)
 
+    def since(self, earlier: HistogramSnapshot) -> HistogramSnapshot:
+        """The observations made after ``earlier`` (a snapshot of the same histogram): per-bucket
+        differences, so :meth:`quantile` estimates a time window (``recent_ms`` is left empty)."""
+        if len(earlier.bucket_counts) != len(self.bucket_counts) or earlier.count > self.count:
+            raise ValueError("not an earlier snapshot of the same histogram")
+        counts = tuple(a - b for a, b in zip(self.bucket_counts, earlier.bucket_counts, strict=True))
+        if min(counts) < 0:
+            raise ValueError("not an earlier snapshot of the same histogram")
+        return HistogramSnapshot(counts, self.count - earlier.count, self.sum_ms - earlier.sum_ms,
+                                 self.invalid - earlier.invalid, ())
+
 
 class LatencyHistogram:
     """Latencies in milliseconds: cumulative-style buckets over :data:`BUCKET_BOUNDS_MS`, count,
@@ -257,9 +274,12 @@ DEFAULT_STAGES: Final[tuple[str, ...]] = (
 
 DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
     "frames": "Frames taken from the frame source.",
-    "frames_dropped": "Frames overwritten in the latest-wins slot before the tracker took them.",
+    "frames_received": "Frames the source delivered (taken or overwritten).",
+    "frames_dropped": "Frames overwritten in the latest-wins slot before the tracker took them "
+                      "(a simulated camera also counts frames it could not render in time).",
     "frame_errors": "Frames whose processing raised.",
     "event_packets": "Event packets taken from the event source.",
+    "events": "Events handed to the tracker.",
     "event_packets_dropped": "Event packets dropped by the bounded event queue.",
     "events_dropped": "Events in the dropped event packets.",
     "mavlink_decoded": "MAVLink messages decoded.",
@@ -300,6 +320,7 @@ class ServiceStats:
         self._links: dict[str, bool] = {}
         self._queues: dict[str, int] = {}
         self._tracker_state = TrackState.IDLE
+        self._cpu_s: dict[str, float] = {}
         self._collectors: list[Callable[[], None]] = []
         self._collector_failed: set[int] = set()  # indices of collectors that raised before
 
@@ -353,6 +374,14 @@ class ServiceStats:
         with self._lock:
             self._tracker_state = TrackState(state)
 
+    def set_cpu_seconds(self, part: str, seconds: float) -> None:
+        """CPU time used so far by one part, e.g. ``"process"``, ``"perception"`` (monotonic)."""
+        value = float(seconds)
+        if not 0.0 <= value < math.inf:
+            raise ValueError(f"CPU seconds of {part!r} must be finite and >= 0, got {seconds!r}")
+        with self._lock:
+            self._cpu_s[part] = value
+
     def add_collector(self, collect: Callable[[], None]) -> None:
         """Run ``collect`` before every :meth:`snapshot` and :meth:`render_prometheus` (on the
         caller's thread) to refresh mirrored counters and gauges. One that raises is logged (with
@@ -373,10 +402,11 @@ class ServiceStats:
              "counters": {"frames": 812, "frames_dropped": 3, ...},
              "links": {"mavlink": true, "mqtt": false},
              "tracker_state": "tracking",
-             "queues": {"recorder": 0}}
+             "queues": {"recorder": 0},
+             "cpu_s": {"process": 41.2, "perception": 12.9}}
 
         ``count``/``invalid`` are since start; ``p50_ms``/``p99_ms`` are exact over the last
-        ``window`` observations of that stage, rounded to the microsecond.
+        ``window`` observations of that stage, rounded to the microsecond; ``cpu_s`` to the ms.
         """
         self._collect()
         latency: dict[str, object] = {}
@@ -387,7 +417,8 @@ class ServiceStats:
                              "p99_ms": _round_ms(snap.recent_quantile(0.99))}
         with self._lock:
             return {"latency_ms": latency, "counters": dict(self._counters), "links": dict(self._links),
-                    "tracker_state": self._tracker_state.value, "queues": dict(self._queues)}
+                    "tracker_state": self._tracker_state.value, "queues": dict(self._queues),
+                    "cpu_s": {k: round(v, 3) for k, v in self._cpu_s.items()}}
 
     def render_prometheus(self) -> str:
         """Everything in the Prometheus text exposition format 0.0.4 (metric names: docs/ARCHITECTURE.md).
@@ -402,6 +433,7 @@ class ServiceStats:
             links = dict(self._links)
             queues = dict(self._queues)
             state = self._tracker_state
+            cpu = dict(self._cpu_s)
         lines: list[str] = []
         _family(lines, _LATENCY, "histogram", "Latency of each service stage in seconds.")
         for name, snap in snaps:
@@ -428,6 +460,11 @@ class ServiceStats:
             metric = f"{_PREFIX}queue_depth"
             _family(lines, metric, "gauge", "Items waiting in each bounded queue.")
             lines.extend(f'{metric}{{queue="{_escape_label_value(n)}"}} {d}' for n, d in queues.items())
+        if cpu:
+            metric = f"{_PREFIX}cpu_seconds_total"
+            _family(lines, metric, "counter", "CPU time used by each part of the service, seconds.")
+            lines.extend(f'{metric}{{part="{_escape_label_value(n)}"}} {_format_value(v)}'
+                         for n, v in cpu.items())
         return "\n".join(lines) + "\n"
 
     # --- internals -----------------------------------------------------------------------------
@@ -676,3 +713,95 @@ def serve_prometheus(stats: ServiceStats, host: str, port: int, *, timeout_s: fl
             ...  # run the service
     """
     return PrometheusServer(stats, host, port, timeout_s=timeout_s, max_clients=max_clients)
+
+
+# ------------------------------------------------------------------------------------------------
+# reading an endpoint back
+
+_SAMPLE_RE: Final = re.compile(r"([a-zA-Z_:][a-zA-Z0-9_:]*)(?:\{(.*)\})? (\S+)")
+_LABEL_RE: Final = re.compile(r'([a-zA-Z_][a-zA-Z0-9_]*)="((?:[^"\\]|\\.)*)"(?:,|$)')
+
+
+def _unescape_label_value(text: str) -> str:
+    return re.sub(r"\\(.)", lambda m: "\n" if m[1] == "n" else m[1], text)
+
+
+class MetricsReading:
+    """One scrape of a ``flightsvc`` endpoint (the text of :meth:`ServiceStats.render_prometheus`),
+    parsed: counters, stage histograms, links, tracker state and CPU seconds by part.
+
+    ``ValueError`` for a line that is not a comment or a sample.
+    """
+
+    def __init__(self, text: str) -> None:
+        self.samples: list[tuple[str, dict[str, str], float]] = []
+        for line in text.splitlines():
+            if not line or line.startswith("#"):
+                continue
+            m = _SAMPLE_RE.fullmatch(line)
+            if m is None:
+                raise ValueError(f"not a Prometheus sample line: {line!r}")
+            labels = {k: _unescape_label_value(v) for k, v in _LABEL_RE.findall(m[2] or "")}
+            self.samples.append((m[1], labels, float(m[3])))
+
+    def _values(self, name: str, label: str) -> dict[str, float]:
+        return {labels[label]: v for n, labels, v in self.samples if n == name and label in labels}
+
+    def counter(self, name: str) -> int:
+        """``flightsvc_<name>_total``; ``KeyError`` when the scrape has no such counter."""
+        metric = f"{_PREFIX}{name}_total"
+        for n, labels, value in self.samples:
+            if n == metric and not labels:
+                return int(value)
+        raise KeyError(f"no counter {metric} in the scrape")
+
+    def histogram(self, stage: str) -> HistogramSnapshot:
+        """A stage's histogram (per-bucket counts from the cumulative ones; no recent window)."""
+        cumulative: dict[str, int] = {}
+        count = sum_s = None
+        for n, labels, value in self.samples:
+            if labels.get("stage") != stage:
+                continue
+            if n == f"{_LATENCY}_bucket":
+                cumulative[labels["le"]] = int(value)
+            elif n == f"{_LATENCY}_count":
+                count = int(value)
+            elif n == f"{_LATENCY}_sum":
+                sum_s = value
+        if count is None or sum_s is None or set(cumulative) != set(_LE_LABELS):
+            raise KeyError(f"no complete histogram for stage {stage!r} in the scrape")
+        cum = [cumulative[le] for le in _LE_LABELS]
+        per_bucket = tuple(c - p for c, p in zip(cum, [0, *cum[:-1]], strict=True))
+        invalid = self._values(f"{_PREFIX}stage_latency_invalid_total", "stage").get(stage, 0.0)
+        return HistogramSnapshot(per_bucket, count, sum_s * 1000.0, int(invalid), ())
+
+    def links(self) -> dict[str, bool]:
+        return {k: v != 0 for k, v in self._values(f"{_PREFIX}link_up", "link").items()}
+
+    def tracker_state(self) -> TrackState | None:
+        states = [k for k, v in self._values(f"{_PREFIX}tracker_state", "state").items() if v]
+        return TrackState(states[0]) if len(states) == 1 else None
+
+    def cpu_seconds(self) -> dict[str, float]:
+        return self._values(f"{_PREFIX}cpu_seconds_total", "part")
+
+
+async def scrape_metrics(host: str, port: int, *, timeout_s: float = 5.0) -> MetricsReading:
+    """``GET http://host:port/metrics`` and parse it; ``OSError`` (``TimeoutError`` included) when
+    the endpoint cannot be reached or answers with anything but 200."""
+    async with asyncio.timeout(timeout_s):
+        reader, writer = await asyncio.open_connection(host, port)
+        try:
+            writer.write(f"GET /metrics HTTP/1.1\r\nHost: {MetricsEndpoint(host, port)}\r\n"
+                         "Connection: close\r\n\r\n".encode("ascii"))
+            await writer.drain()
+            raw = await reader.read()
+        finally:
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+    head, _, body = raw.partition(b"\r\n\r\n")
+    status = head.split(b"\r\n", 1)[0].split(b" ")
+    if len(status) < 2 or status[1] != b"200":
+        raise OSError(f"metrics endpoint {host}:{port} answered {head[:60]!r}")
+    return MetricsReading(body.decode("utf-8"))

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from mav_bridge import GimbalState
 from mav_bridge.geo import quat_to_euler_zyx
 from perception.types import Frame
@@ -52,10 +55,17 @@ class SyntheticCamera:
 
     def capture(self, t_us: int, gimbal: GimbalAttitude | None = None) -> SyntheticShot:
         """Render at scene time ``t_us``; ``gimbal`` ``None`` = the scene's own gimbal program."""
+        return self.capture_with_luminance(t_us, gimbal)[0]
+
+    def capture_with_luminance(self, t_us: int, gimbal: GimbalAttitude | None = None,
+                               ) -> tuple[SyntheticShot, npt.NDArray[np.float32]]:
+        """:meth:`capture` and the scene luminance the event camera sees at the same instant and
+        view (rendered anyway: the event simulator need not render it again)."""
         att = gimbal if gimbal is not None else self.scene.gimbal_at(t_us)
         view = self.scene.render(t_us, att)
         cap = self._sensor.capture(view.radiance, self._exposure, self._noise)
         self._exposure = next_exposure_factor(self._cfg, self._exposure, cap.mean_linear)
         offset = view.truth.target_ned_m - self.scene.vehicle_pose_at(t_us).position_ned_m
-        return SyntheticShot(Frame(t_us, cap.image, self.spec.modality), view.truth, att,
+        shot = SyntheticShot(Frame(t_us, cap.image, self.spec.modality), view.truth, att,
                              (float(offset[0]), float(offset[1]), float(offset[2])))
+        return shot, view.luminance

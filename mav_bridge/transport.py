@@ -1,7 +1,8 @@
 """asyncio transport: moves bytes between a socket and a :class:`~mav_bridge.codec.Codec`. No protocol logic.
 
 ``async with open_transport(parse_link_url("udpin://0.0.0.0:14550"), codec) as link:`` then
-``link.send(msg, source=cam.source)`` and ``msg = await link.recv()``. Received messages go to a
+``link.send(msg, source=cam.source)`` and ``msg = await link.recv()`` (or ``msg, rx_ns = await
+link.recv_timed()``: with the ``time.monotonic_ns()`` at which it was decoded). Received messages go to a
 bounded queue; when it is full the oldest message is dropped and counted (a slow consumer never grows
 memory). Loop-bound objects are created in ``__aenter__``; leaving the block cancels and awaits the
 reader tasks and closes the socket.
@@ -21,6 +22,7 @@ import contextlib
 import logging
 import os
 import termios
+import time
 import tty
 from dataclasses import dataclass
 from types import TracebackType
@@ -69,7 +71,7 @@ class MavlinkTransport:
         self.codec = codec
         self.stats = TransportStats()
         self._queue_size = queue_size
-        self._queue: asyncio.Queue[MavMessage] | None = None
+        self._queue: asyncio.Queue[tuple[MavMessage, int]] | None = None
         self._udp: asyncio.DatagramTransport | None = None
         self._peer: tuple[str | int, int] | None = None
         self._writer: asyncio.StreamWriter | None = None
@@ -173,6 +175,10 @@ class MavlinkTransport:
 
     async def recv(self) -> MavMessage:
         """Next received message (wrap in ``asyncio.timeout`` — a link may go silent)."""
+        return (await self.recv_timed())[0]
+
+    async def recv_timed(self) -> tuple[MavMessage, int]:
+        """Next received message and the ``time.monotonic_ns()`` at which it was decoded."""
         if self._queue is None:
             raise RuntimeError("transport is not open; use 'async with'")
         return await self._queue.get()
@@ -182,11 +188,12 @@ class MavlinkTransport:
         queue = self._queue
         if queue is None:
             return
+        rx_ns = time.monotonic_ns()
         for msg in self.codec.feed(data, datagram=datagram):
             if queue.full():
                 queue.get_nowait()
                 self.stats.rx_dropped_queue_full += 1
-            queue.put_nowait(msg)
+            queue.put_nowait((msg, rx_ns))
 
     def _on_datagram(self, data: bytes, addr: tuple[str | int, int]) -> None:
         self.stats.datagrams_in += 1

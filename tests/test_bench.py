@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 
 from flightsvc.bench import bench_esim
@@ -20,3 +23,46 @@ def test_bench_cli(capsys: pytest.CaptureFixture[str]) -> None:
     assert "M ev/s" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no hdr-dev scene"):
         bench_esim("nope", frames=2, repeats=1)
+
+
+@pytest.mark.slow
+def test_bench_service_smoke(tmp_path: Path) -> None:
+    """A short end-to-end run: fields present and plausible (no assertion on speed)."""
+    import asyncio
+
+    from flightsvc.bench_service import ServiceBenchConfig, run_service_bench
+
+    cfg = ServiceBenchConfig(seconds=3.0, width=160, height=120, fps=20.0, tracker="csrt",
+                             lead_s=3.0, command_scene_s=1.0, settle_s=0.5, progress_s=1.0)
+    lines: list[str] = []
+    report = asyncio.run(run_service_bench(cfg, lines.append))
+    assert report.track_ack_result == 0
+    assert 2.5 <= report.window_s < 10.0
+    assert any("fps processed" in line for line in lines)
+    # the GCS's COMMAND_LONGs at 10 Hz, each answered
+    assert 20 <= report.commands_sent <= 40
+    assert report.ack_gcs.count >= report.commands_sent - 2 - report.commands_retried
+    assert report.ack_gcs.p50_ms is not None and report.ack_gcs.max_ms is not None
+    assert 0 < report.ack_gcs.p50_ms <= report.ack_gcs.max_ms
+    for stage in ("ack", "frame_to_status", "frame_to_gimbal", "track", "capture", "events"):
+        q = report.stages[stage]
+        assert q.count > 0, stage
+        assert q.p50_ms is not None and q.p99_ms is not None and 0 <= q.p50_ms <= q.p99_ms, stage
+    # counted between two scrapes: a frame taken just before the first one is tracked after it
+    assert report.stages["track"].count <= report.frames_processed + 1
+    assert report.frames_processed <= report.frames_received + 1
+    assert report.frames_processed > 0 and report.frame_errors == 0
+    assert report.events > 0
+    assert report.status_received > 0 and report.setpoints_received > 0
+    assert report.cpu_percent is not None and report.cpu_percent > 0
+    assert {"perception", "source_frames", "source_events", "other"} <= set(report.cpu_parts_percent)
+    assert report.peak_rss_mb is not None and report.peak_rss_mb > 50
+    text = "\n".join(report.lines())
+    for label in ("ACK at the GCS", "frame → tracking status", "frame → gimbal setpoint",
+                  "tracker update", "peak RSS", "load average"):
+        assert label in text
+    out = tmp_path / "bench.json"
+    report.write_json(out)
+    doc = json.loads(out.read_text())
+    assert doc["config"]["width"] == 160 and doc["ack_gcs"]["count"] == report.ack_gcs.count
+    assert doc["stages"]["track"]["p50_ms"] == report.stages["track"].p50_ms

@@ -54,7 +54,10 @@ json = true
 level = "DEBUG"
 
 [health]
-prometheus_port = 9108
+interval_s = 2.0
+
+[metrics]
+listen = "0.0.0.0:9108"
 """
 
 
@@ -63,7 +66,7 @@ def test_defaults_need_no_file() -> None:
     assert cfg == Config()
     assert cfg.mavlink.url == "udpout://127.0.0.1:14550" and cfg.mavlink.flavour is None
     assert cfg.source.driver == "synthetic" and dict(cfg.source.options) == {}
-    assert cfg.mqtt.url is None and cfg.record.dir is None and cfg.health.prometheus_port is None
+    assert cfg.mqtt.url is None and cfg.record.dir is None and cfg.metrics.listen is None
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.mavlink.url = "x"  # type: ignore[misc]
     with pytest.raises(TypeError):
@@ -83,7 +86,8 @@ def test_file_values_and_relative_paths(tmp_path: Path) -> None:
     assert cfg.gimbal.rate_hz == 40.0 and isinstance(cfg.gimbal.rate_hz, float)
     assert cfg.gimbal.ki == 1.5  # untouched key keeps its default
     assert cfg.mqtt.password == "s3cret" and "s3cret" not in repr(cfg)
-    assert cfg.log.json is True and cfg.health.prometheus_port == 9108
+    assert cfg.log.json is True and cfg.metrics.listen == "0.0.0.0:9108"
+    assert cfg.health.interval_s == 2.0
 
 
 def test_overrides_convert_cli_strings() -> None:
@@ -91,12 +95,13 @@ def test_overrides_convert_cli_strings() -> None:
         "mavlink.url": "tcpout://10.0.0.2:5760", "mavlink.flavour": "ardupilot",
         "mavlink.sysid": "3", "mavlink.allow_sysids": "1,2", "gimbal.rate_hz": "30",
         "log.json": "yes", "source.driver": "replay", "source.options.path": "/data/f1",
-        "source.options.speed": "2.5", "record.dir": "out/rec", "health.prometheus_port": 9100,
+        "source.options.speed": "2.5", "record.dir": "out/rec", "metrics.listen": "[::1]:9100",
     })
     assert cfg.mavlink.url == "tcpout://10.0.0.2:5760"
     assert cfg.mavlink.flavour is GimbalFlavour.ARDUPILOT and cfg.mavlink.sysid == 3
     assert cfg.mavlink.allow_sysids == (1, 2) and cfg.gimbal.rate_hz == 30.0
     assert cfg.log.json is True and cfg.record.dir == Path("out/rec")
+    assert cfg.metrics.listen == "[::1]:9100"
     assert dict(cfg.source.options) == {"path": "/data/f1", "speed": 2.5}
     back = apply_overrides(cfg, {"mavlink.sysid": "none", "mavlink.flavour": "auto"})
     assert back.mavlink.sysid is None and back.mavlink.flavour is None
@@ -121,7 +126,9 @@ def test_overrides_convert_cli_strings() -> None:
     ("[mqtt]\nvehicle = 'a/b'", "mqtt.vehicle", "one MQTT topic level"),
     ("[mqtt]\npassword = 'p'", "mqtt.password", "needs mqtt.username"),
     ("[log]\nlevel = 'LOUD'", "log.level", "expected one of DEBUG"),
-    ("[health]\nprometheus_port = 70000", "health.prometheus_port", "must be in 1..65535"),
+    ("[metrics]\nlisten = 'host:70000'", "metrics.listen", "port must be a number 1..65535"),
+    ("[metrics]\nlisten = '9108'", "metrics.listen", "expected HOST:PORT"),
+    ("[health]\nprometheus_port = 9108", "health.prometheus_port", "unknown key"),
     ("mavlink = 3", "mavlink", "expected a table"),
     ("[mavlink\n", "config", "invalid TOML"),
 ])

@@ -217,6 +217,50 @@ def test_synthetic_frames_and_events_in_time_order() -> None:
     assert src.stats.frames_dropped == 0 and src.stats.event_packets_received == 5
 
 
+def test_synthetic_clock_origin_arrival_times_cpu_account_and_substeps() -> None:
+    from flightsvc.drivers import ArrivalTimedSource, CpuAccountedSource
+    from flightsvc.drivers.synthetic import default_esim_substeps
+
+    assert [default_esim_substeps(f) for f in (5.0, 20.0, 30.0, 60.0, 240.0)] == [16, 6, 4, 2, 2]
+    with pytest.raises(ValueError, match="esim_substeps"):
+        _small(esim_substeps=0)
+    # scene time 0 is due 0.3 s from now: the first frame waits for it
+    start = time.monotonic() + 0.3
+    src = _small(events=True, realtime=True, start_monotonic_s=start, esim_substeps=2)
+    assert isinstance(src, ArrivalTimedSource) and isinstance(src, CpuAccountedSource)
+    assert src.frame_arrival_ns is None
+
+    async def main() -> tuple[int, int, int, int]:
+        async with src:
+            frames = src.frames()
+            first = await anext(frames)
+            arrived = src.frame_arrival_ns
+            taken_ns = time.monotonic_ns()
+            await frames.aclose()
+        assert arrived is not None
+        return first.t_us, arrived, taken_ns, round(start * 1e9)
+
+    t_us, arrived, taken_ns, start_ns = run(main())
+    # frame 0, or (a slow first scene build) the frame due when rendering began; never early
+    assert start_ns + t_us * 1000 <= arrived <= taken_ns
+    cpu = src.cpu_seconds()
+    assert set(cpu) == {"frames", "events"} and cpu["frames"] > 0 and cpu["events"] >= 0
+    assert src.stats.frames_dropped == 0
+    # started 0.2 s late: the first frame is the one due now; the ones before are not drops
+    late = _small(realtime=True, endless=True, start_monotonic_s=time.monotonic() - 0.2)
+
+    async def first_late() -> int:
+        async with late:
+            frames = late.frames()
+            t = (await anext(frames)).t_us
+            await frames.aclose()
+            return t
+
+    first_late_t = run(first_late())
+    assert first_late_t >= 200_000, first_late_t
+    assert late.stats.frames_dropped == 0
+
+
 def test_synthetic_realtime_pacing_and_injected_gimbal() -> None:
     seen: list[int] = []
     def gimbal(t_us: int) -> GimbalAttitude:

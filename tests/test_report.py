@@ -39,6 +39,14 @@ def test_summary_numbers() -> None:
     assert doc["time_on_target_s"] == pytest.approx(3.0)
     assert doc["frame_processing_ms"]["p50"] == pytest.approx(11.0)
     assert doc["tracking_fraction"] == 1.0
+    # tracker box = truth on every frame: every IoU is 1 (> t for 20 of the 21 thresholds)
+    acc = doc["tracking_accuracy"]
+    assert acc["frames"] == 39  # the command frame, where the tracker starts, is not scored
+    assert acc["precision_20px"] == 1.0
+    assert acc["success_rate_iou50"] == 1.0
+    assert acc["success_auc"] == pytest.approx(20 / 21)
+    assert doc["mqtt"] is None  # no broker in this flight
+    assert math.isnan(doc["ack_latency_ms"])
 
 
 def test_write_report_files(tmp_path: Path) -> None:

@@ -15,7 +15,9 @@ from flightsvc.drivers._queues import (
 )
 from flightsvc.drivers.base import (
     DEFAULT_HFOV_DEG,
+    ArrivalTimedSource,
     CameraModel,
+    CpuAccountedSource,
     DescribedSource,
     Driver,
     DriverError,
@@ -48,9 +50,11 @@ __all__ = [
     "BUILTIN_DRIVERS",
     "DEFAULT_HFOV_DEG",
     "ENTRY_POINT_GROUP",
+    "ArrivalTimedSource",
     "BoundedEvents",
     "BoundedQueue",
     "CameraModel",
+    "CpuAccountedSource",
     "DescribedSource",
     "Driver",
     "DriverError",

@@ -69,6 +69,13 @@ class QueuedSource:
             events_dropped=e.dropped_units if e is not None else 0,
         )
 
+    @property
+    def frame_arrival_ns(self) -> int | None:
+        """``time.monotonic_ns()`` at which the frame :meth:`frames` yielded last arrived in the
+        latest-wins slot (``None`` before the first)."""
+        slot = self._frame_slot
+        return slot.taken_arrival_ns if slot is not None else None
+
     async def __aenter__(self) -> Self:
         if self._frame_slot is not None:
             raise DriverError(self.driver_name, "source entered twice")

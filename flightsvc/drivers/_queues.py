@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import threading
+import time
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -98,12 +99,17 @@ class _Stream:
 
 
 class LatestFrame(_Stream, Generic[T]):
-    """One-slot latest-wins mailbox (frames). ``received`` counts puts, ``dropped`` overwrites."""
+    """One-slot latest-wins mailbox (frames). ``received`` counts puts, ``dropped`` overwrites.
+
+    ``taken_arrival_ns`` is the ``time.monotonic_ns()`` at which the item last taken was put in
+    the slot (``None`` before the first take), so a consumer can tell how long a frame waited."""
 
     def __init__(self, what: str = "frames") -> None:
         super().__init__(what)
         self._has = False
         self._item: T | None = None
+        self._item_ns = 0
+        self.taken_arrival_ns: int | None = None
         self._free = asyncio.Event()
         self._free.set()
         self._pending: collections.deque[tuple[T, threading.Event]] = collections.deque()
@@ -117,6 +123,7 @@ class LatestFrame(_Stream, Generic[T]):
         if self._has:
             self.dropped += 1
         self._item, self._has = item, True
+        self._item_ns = time.monotonic_ns()
         self.received += 1
         self._free.clear()
         self._ready.set()
@@ -164,6 +171,7 @@ class LatestFrame(_Stream, Generic[T]):
         if self._has:
             item = self._item
             self._item, self._has = None, False
+            self.taken_arrival_ns = self._item_ns
             if self._pending:
                 nxt, placed = self._pending.popleft()
                 self.put_nowait(nxt)

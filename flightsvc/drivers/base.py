@@ -26,6 +26,10 @@ sense; a third-party driver without them still works):
   gimbal attitude the autopilot reports (the closed loop in simulation).
 * ``has_events``: a two-role driver whose events are switched off says ``False``
   (:func:`event_role`).
+* :class:`ArrivalTimedSource` ``frame_arrival_ns``: when the frame just taken arrived (the
+  service's ``capture`` latency and the frame-to-output latencies start there).
+* :class:`CpuAccountedSource` ``cpu_seconds()``: CPU time the source's own work used (a
+  simulated camera's rendering), so the service's health can tell it from its own.
 """
 
 from __future__ import annotations
@@ -49,7 +53,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_HFOV_DEG",
+    "ArrivalTimedSource",
     "CameraModel",
+    "CpuAccountedSource",
     "DescribedSource",
     "Driver",
     "DriverError",
@@ -222,6 +228,23 @@ class GimbalFollower(Protocol):
         ...
 
 
+@runtime_checkable
+class ArrivalTimedSource(Protocol):
+    @property
+    def frame_arrival_ns(self) -> int | None:
+        """``time.monotonic_ns()`` at which the frame ``frames()`` yielded last arrived from the
+        camera (``None``: none yet)."""
+        ...
+
+
+@runtime_checkable
+class CpuAccountedSource(Protocol):
+    def cpu_seconds(self) -> Mapping[str, float]:
+        """CPU seconds the source's own work has used since it was entered, by part (e.g.
+        ``{"frames": ..., "events": ...}`` for rendering and event simulation); monotonic."""
+        ...
+
+
 def camera_model_of(source: Source, first: Frame, *, fps: float = 30.0) -> CameraModel:
     """``source``'s own :class:`CameraModel`, or one from ``first`` with
     :data:`DEFAULT_HFOV_DEG` and ``fps`` for a source that does not describe itself."""
@@ -259,19 +282,25 @@ class Driver:
 def _join(packets: list[EventPacket], t0_us: int, t1_us: int) -> EventPacket:
     """Events of ``packets`` (in time order, possibly with gaps from drops) in ``[t0_us, t1_us)``."""
     first = packets[0]
+    if len(packets) == 1 and (first.t0_us, first.t1_us) == (t0_us, max(t0_us, t1_us)):
+        return first  # the common case, one packet per frame interval: no copy, no re-check
     parts = [slice_by_time(p, t0_us, t1_us).events for p in packets]
     events = np.concatenate(parts) if len(parts) > 1 else parts[0]
     return EventPacket(events, first.width, first.height, t0_us, max(t0_us, t1_us))
 
 
-async def observations(frames: FrameSource, events: EventSource | None = None,
+async def observations(frames: FrameSource, events: EventSource | None = None, *,
+                       on_frame: Callable[[Frame], None] | None = None,
                        ) -> AsyncGenerator[Observation, None]:
     """Per frame ``k``: the frame and the events of ``[t_{k-1}, t_k)`` from a time-synchronised
     source (see the module docstring); events at or after ``t_k`` wait for the next frame.
-    Frame 0 gets everything queued before ``t_0``."""
+    Frame 0 gets everything queued before ``t_0``. ``on_frame(frame)`` is called as each frame
+    is taken, before its events are assembled (the service times the two apart)."""
     carry: list[EventPacket] = []
     prev_t: int | None = None
     async for frame in frames.frames():
+        if on_frame is not None:
+            on_frame(frame)
         ev: EventPacket | None = None
         if events is not None:
             carry.extend(events.drain_events())

@@ -2,7 +2,10 @@
 
 Frames come from :class:`~flightsvc.synthetic.SyntheticCamera` at the scene's frame times; with
 ``events=True`` an :class:`~sim.esim.EventSimulator` runs on the scene's luminance between
-frames, and the events of ``[t_{k-1}, t_k)`` are queued before frame ``k``. The gimbal attitude
+frames, and the events of ``[t_{k-1}, t_k)`` are queued before frame ``k``. The simulator's
+adaptive sub-steps each render the whole view, so they are capped (``esim_substeps``, by default
+enough to sample the scene at 120 Hz: 4 at 30 fps); the luminance at the frame itself is the one
+the frame's capture rendered. The gimbal attitude
 of every frame comes from ``gimbal(t_us)`` or the last :meth:`SyntheticSource.set_gimbal` (the
 closed loop: the mock autopilot's reported attitude); between two frames the event luminance is
 rendered along a linear blend of the two attitudes. ``None`` = the scene's own gimbal program.
@@ -13,9 +16,12 @@ then frames go on at the same rate, the scene's motion continuing past its durat
 ``realtime=True`` paces frames on the loop's monotonic clock (latest-wins when the consumer is
 slow; when rendering itself falls behind, frames are skipped to keep the scene on the clock);
 ``realtime=False`` runs as fast as the consumer takes frames, losing none (deterministic).
-Rendering runs in a worker thread so the loop never blocks on it. The source describes its camera
-(:meth:`SyntheticSource.camera_model`: the scene's intrinsics) and knows the ground truth of its
-recent frames (:meth:`SyntheticSource.truth`).
+``start_monotonic_s`` puts scene time 0 at that ``time.monotonic()`` instant instead of at the
+start (another process on the same machine, e.g. ``flightsvc bench service``, then knows the scene
+time, hence the ground truth, of every moment). Rendering runs in a worker thread so the loop
+never blocks on it; its CPU time is counted (:meth:`SyntheticSource.cpu_seconds`: frames and event
+simulation apart). The source describes its camera (:meth:`SyntheticSource.camera_model`: the
+scene's intrinsics) and knows the ground truth of its recent frames (:meth:`SyntheticSource.truth`).
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ import asyncio
 import collections
 import dataclasses
 import math
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +60,17 @@ def _blend(a: GimbalAttitude | None, b: GimbalAttitude | None, f: float) -> Gimb
                           a.roll_rad + f * (b.roll_rad - a.roll_rad), b.yaw_in_earth_frame)
 
 
+LUMINANCE_SAMPLING_HZ = 120.0
+"""The event simulator renders the scene at least this often by default (sub-steps per frame)."""
+
+
+def default_esim_substeps(fps: float) -> int:
+    """Event-simulator sub-steps per frame interval by default: enough to sample the scene at
+    :data:`LUMINANCE_SAMPLING_HZ` (2..16; at 30 fps 4: each sub-step renders the whole view, and
+    the simulator's own cap of 16 costs a 640x480 scene over 100 ms per frame)."""
+    return min(16, max(2, math.ceil(LUMINANCE_SAMPLING_HZ / fps)))
+
+
 class SyntheticSource(QueuedSource):
     """Live synthetic camera. ``spec`` overrides the closed-loop scene built from ``seed``,
     ``fps``, ``width``, ``height``, ``duration_s``, ``speed_m_s``."""
@@ -63,7 +81,8 @@ class SyntheticSource(QueuedSource):
                  width: int = 320, height: int = 240, duration_s: float = 60.0,
                  speed_m_s: float = 4.0, events: bool = False, realtime: bool = True,
                  gimbal: GimbalProvider | None = None, timeout_s: float = 5.0,
-                 event_capacity: int = 2_000_000, endless: bool = False) -> None:
+                 event_capacity: int = 2_000_000, endless: bool = False,
+                 start_monotonic_s: float | None = None, esim_substeps: int | None = None) -> None:
         if spec is None:
             from flightsvc.scenario import closed_loop_spec
 
@@ -71,10 +90,20 @@ class SyntheticSource(QueuedSource):
                                     height=height, speed_m_s=speed_m_s)
         super().__init__(with_events=events, timeout_s=timeout_s, event_capacity=event_capacity,
                          sensor_size=(spec.width_px, spec.height_px) if events else None)
+        if start_monotonic_s is not None and not math.isfinite(start_monotonic_s):
+            raise ValueError(f"start_monotonic_s must be finite, got {start_monotonic_s}")
+        if esim_substeps is not None and (isinstance(esim_substeps, bool)
+                                          or not isinstance(esim_substeps, int) or esim_substeps < 1):
+            raise ValueError(f"esim_substeps must be an integer >= 1, got {esim_substeps!r}")
+        self.esim_substeps = (esim_substeps if esim_substeps is not None
+                              else default_esim_substeps(spec.fps))
         self.spec = spec
         self.realtime = realtime
         self.endless = endless
+        self.start_monotonic_s = start_monotonic_s
         self._skipped = 0
+        self._cpu_frames_s = 0.0
+        self._cpu_events_s = 0.0
         self._gimbal_fn = gimbal
         self._gimbal: GimbalAttitude | None = None
         self._shots: collections.OrderedDict[int, SyntheticShot] = collections.OrderedDict()
@@ -82,6 +111,10 @@ class SyntheticSource(QueuedSource):
     def set_gimbal(self, attitude: GimbalAttitude | None) -> None:
         """Attitude for the next frames when no ``gimbal`` provider was given."""
         self._gimbal = attitude
+
+    def cpu_seconds(self) -> Mapping[str, float]:
+        """Thread CPU seconds spent rendering frames and simulating events since the start."""
+        return {"frames": self._cpu_frames_s, "events": self._cpu_events_s}
 
     def shot(self, t_us: int) -> SyntheticShot | None:
         """Ground truth of a recent frame (the last 64 are kept)."""
@@ -115,19 +148,23 @@ class SyntheticSource(QueuedSource):
         if self._event_queue is not None:
             from sim.esim import EsimConfig, EventSimulator
 
-            esim = EventSimulator(self.spec.width_px, self.spec.height_px, EsimConfig(),
+            esim = EventSimulator(self.spec.width_px, self.spec.height_px,
+                                  EsimConfig(max_substeps=self.esim_substeps),
                                   rng=spec_rng(self.spec, "esim"))
         loop = asyncio.get_running_loop()
         start_s = loop.time()
+        if self.start_monotonic_s is not None:  # the loop's clock is time.monotonic()
+            start_s += self.start_monotonic_s - time.monotonic()
         prev: tuple[int, GimbalAttitude | None] | None = None  # last rendered frame: time, attitude
         k = 0
         while self.endless or k < self.spec.n_frames:
             if self.realtime:
                 # a real camera's frames come at real times: when rendering falls behind, skip
                 # to the frame due now (counted) so the scene keeps the autopilot's clock
-                due_now = math.floor((loop.time() - start_s) * self.spec.fps)
+                due_now = max(0, math.floor((loop.time() - start_s) * self.spec.fps))
                 if due_now > k:
-                    self._skipped += due_now - k
+                    if prev is not None:  # not the frames due before a late start
+                        self._skipped += due_now - k
                     k = due_now
                     if not self.endless and k >= self.spec.n_frames:
                         break
@@ -137,31 +174,64 @@ class SyntheticSource(QueuedSource):
                 if delay > 0:
                     await asyncio.sleep(delay)
             att = self._attitude(t_us)
-            if esim is not None and self._event_queue is not None:
-                packet = await asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att)
-                if packet is not None:
+            if esim is None or self._event_queue is None:
+                shot, _ = await asyncio.to_thread(self._capture, camera, t_us, att)
+            elif prev is None:  # the simulator starts from the first frame's luminance
+                shot, luminance = await asyncio.to_thread(self._capture, camera, t_us, att)
+                await asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, luminance)
+            else:  # frame and events in two threads at once (the scene is read-only)
+                (shot, _), packet = await asyncio.gather(
+                    asyncio.to_thread(self._capture, camera, t_us, att),
+                    asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, None))
+                if packet is not None:  # events of [t_{k-1}, t_k) queued before frame k
                     self._event_queue.put_nowait(packet)
-            shot = await asyncio.to_thread(camera.capture, t_us, att)
             self._remember(shot)
             prev = (t_us, att)
             await slot.put(shot.frame, wait=not self.realtime)
             k += 1
 
+    def _capture(self, camera: SyntheticCamera, t_us: int, att: GimbalAttitude | None,
+                 ) -> tuple[SyntheticShot, npt.NDArray[np.float32]]:
+        """Worker thread: render frame ``t_us`` and its event luminance (CPU time counted)."""
+        cpu0 = time.thread_time()
+        try:
+            return camera.capture_with_luminance(t_us, att)
+        finally:
+            self._cpu_frames_s += time.thread_time() - cpu0
+
     def _events_until(self, esim: object, camera: SyntheticCamera,
                       prev: tuple[int, GimbalAttitude | None] | None, t_us: int,
-                      att: GimbalAttitude | None) -> EventPacket | None:
+                      att: GimbalAttitude | None,
+                      luminance: npt.NDArray[np.float32] | None) -> EventPacket | None:
+        """Worker thread: :meth:`_simulate_events` with its CPU time counted."""
+        cpu0 = time.thread_time()
+        try:
+            return self._simulate_events(esim, camera, prev, t_us, att, luminance)
+        finally:
+            self._cpu_events_s += time.thread_time() - cpu0
+
+    def _simulate_events(self, esim: object, camera: SyntheticCamera,
+                         prev: tuple[int, GimbalAttitude | None] | None, t_us: int,
+                         att: GimbalAttitude | None,
+                         luminance: npt.NDArray[np.float32] | None) -> EventPacket | None:
         """Worker thread: advance the event simulator from the previous frame ``prev`` (time,
-        attitude) to ``t_us`` (reset on the first frame)."""
+        attitude) to ``t_us`` (reset on the first frame, from its ``luminance``: the one the
+        frame's capture rendered, else rendered here); the sub-steps in between render along the
+        blended attitude."""
         from sim.esim import EventSimulator, log_radiance
 
         assert isinstance(esim, EventSimulator)
         scene, eps = camera.scene, esim.config.log_eps
         if prev is None:
-            esim.reset(log_radiance(scene.luminance_at(t_us, att), eps), t_us)
+            lum = luminance if luminance is not None else scene.luminance_at(t_us, att)
+            esim.reset(log_radiance(lum, eps), t_us)
             return None
         t_prev, prev_att = prev
 
         def log_at(t: int) -> npt.NDArray[np.float32]:
+            if t == t_us:  # the frame's own view, not a blend that may differ by rounding
+                lum = luminance if luminance is not None else scene.luminance_at(t_us, att)
+                return log_radiance(lum, eps)
             f = (t - t_prev) / max(1, t_us - t_prev)
             return log_radiance(scene.luminance_at(t, _blend(prev_att, att, f)), eps)
 
@@ -192,6 +262,10 @@ DRIVER = Driver(
         "timeout_s": "longest wait for a frame before SourceStalledError",
         "event_capacity": "event queue bound, in events",
         "endless": "keep going past the scene's duration (true) or end there (false)",
+        "start_monotonic_s": "realtime: time.monotonic() at which scene time 0 is due "
+                             "(align the scene clock with another process); default: the start",
+        "esim_substeps": "event simulator: most sub-steps (scene renders) per frame interval "
+                         "(int; default ceil(120 / fps) in 2..16)",
         "spec": "a sim.SceneSpec (programmatic use)",
         "gimbal": "callable t_us -> GimbalAttitude | None (programmatic use)",
     },

@@ -1,0 +1,517 @@
+"""``flightsvc bench service``: the whole service under load, end to end over real UDP loopback.
+
+The service runs as it flies — ``flightsvc run --source synthetic ... --metrics`` in a child
+process, so the CPU time and peak RSS measured are its own — against the mock autopilot (vehicle,
+gimbal, QGC-like GCS) in this process. The scene clock of the child is pinned to this process's
+(``start_monotonic_s``), so the ground truth of any moment is known here: the GCS draws the
+target's box as an operator would and sends the track command, then one COMMAND_LONG the camera
+answers (REQUEST_MESSAGE for CAMERA_INFORMATION) at ``command_hz`` while tracking.
+
+Measured over the steady window (``seconds`` after the track command was acknowledged and
+``settle_s`` more):
+
+* ACK latency at the GCS, send → COMMAND_ACK received (exact, first attempts);
+* the service's own stage histograms, read from its Prometheus endpoint at the window's start and
+  end (bucket estimates, within one R10 bucket: about ±12 %): frame→status, frame→gimbal, tracker
+  update, ACK inside the service, capture, event assembly;
+* frames processed / delivered by the source / dropped, event rate;
+* CPU of the service process (``/proc/PID/stat`` utime + stime over wall, % of one core), split by
+  the service's own account into the simulated camera (frame rendering, event simulation), the
+  tracker's worker thread and the rest (event loop: MAVLink, gimbal, status); peak RSS (VmHWM).
+
+Timing lives here, in the application layer. Nothing is asserted about speed: the report says
+what this machine did, with its load average.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flightsvc.errors import FlightsvcError
+from flightsvc.stats import HistogramSnapshot, MetricsReading, scrape_metrics
+
+__all__ = ["BenchError", "ServiceBenchConfig", "ServiceBenchReport", "run_service_bench"]
+
+CAMERA = (1, 100)
+"""The child's camera component: system 1 (outbound link, no --sysid), component 100."""
+_MAV_CMD_REQUEST_MESSAGE = 512
+_CAMERA_INFORMATION = 259
+
+
+class BenchError(FlightsvcError):
+    """The bench could not run (the service did not start, the target was not in view, ...)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceBenchConfig:
+    seconds: float = 20.0
+    """Length of the measured steady window."""
+    width: int = 640
+    height: int = 480
+    fps: float = 30.0
+    events: bool = True
+    tracker: str = "fusion"
+    flavour: str = "ardupilot"
+    seed: int = 7
+    command_hz: float = 10.0
+    """COMMAND_LONGs per second the GCS sends while tracking."""
+    status_hz: float | None = None
+    """CAMERA_TRACKING_IMAGE_STATUS rate the GCS asks for with the track command (default: fps)."""
+    settle_s: float = 2.0
+    """Wait after the track command's ACK before the window starts."""
+    lead_s: float = 5.0
+    """Scene time 0 is this long after the child is spawned (its start-up)."""
+    command_scene_s: float = 2.0
+    """Earliest scene time of the track command (the mock's gimbal is aimed for it)."""
+    offset_norm: float = 0.2
+    """How far off the image centre the target is at ``command_scene_s`` (fraction of the width)."""
+    startup_timeout_s: float = 90.0
+    progress_s: float = 2.0
+    source_options: tuple[tuple[str, str], ...] = ()
+    """Extra ``--option KEY=VALUE`` for the synthetic driver, e.g. ``("esim_substeps", "16")``."""
+
+    def __post_init__(self) -> None:
+        positive = {"seconds": self.seconds, "fps": self.fps, "command_hz": self.command_hz,
+                    "lead_s": self.lead_s, "startup_timeout_s": self.startup_timeout_s,
+                    "progress_s": self.progress_s}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"image size must be at least 16x16, got {self.width}x{self.height}")
+        if self.status_hz is not None and not 0 < self.status_hz <= 100:
+            raise ValueError(f"status_hz must be in (0, 100], got {self.status_hz}")
+        if not (self.settle_s >= 0 and self.command_scene_s >= 0):
+            raise ValueError("settle_s and command_scene_s must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class Quantiles:
+    count: int
+    p50_ms: float | None
+    p99_ms: float | None
+    max_ms: float | None = None
+    """Exact maximum where the samples are known (GCS side); ``None`` for histograms."""
+
+    @classmethod
+    def of_values(cls, values_ms: list[float]) -> Quantiles:
+        from flightsvc.stats import nearest_rank_quantile
+
+        v = sorted(values_ms)
+        return cls(len(v), nearest_rank_quantile(v, 0.5), nearest_rank_quantile(v, 0.99),
+                   v[-1] if v else None)
+
+    @classmethod
+    def of_histogram(cls, h: HistogramSnapshot) -> Quantiles:
+        return cls(h.count, h.quantile(0.5), h.quantile(0.99))
+
+    def cells(self) -> str:
+        def f(v: float | None) -> str:
+            return "     -" if v is None else f"{v:6.1f}" if v >= 10 else f"{v:6.2f}"
+
+        out = f"{f(self.p50_ms)} {f(self.p99_ms)}"
+        return out + (f" {f(self.max_ms)}" if self.max_ms is not None else "       ") + f" {self.count:7d}"
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceBenchReport:
+    config: ServiceBenchConfig
+    command: list[str]
+    window_s: float
+    load_avg_start: tuple[float, float, float]
+    load_avg_end: tuple[float, float, float]
+    track_ack_result: int | None
+    track_ack_ms: float | None
+    ack_gcs: Quantiles
+    """Send → COMMAND_ACK at the GCS for the window's COMMAND_LONGs (first attempts)."""
+    commands_sent: int
+    commands_retried: int
+    commands_timed_out: int
+    stages: dict[str, Quantiles]
+    """The service's stage histograms over the window (bucket estimates)."""
+    frames_processed: int
+    frames_received: int
+    frames_dropped: int
+    frame_errors: int
+    events: int
+    cpu_percent: float | None
+    """Service process CPU over the window, % of one core (/proc)."""
+    cpu_parts_percent: dict[str, float]
+    """By the service's own account: source_frames, source_events, perception, other."""
+    peak_rss_mb: float | None
+    bench_cpu_percent: float
+    """This process (mock autopilot + GCS) over the window, % of one core."""
+    tracker_state_end: str | None
+    status_received: int
+    """CAMERA_TRACKING_IMAGE_STATUS messages the GCS received in the window."""
+    setpoints_received: int
+    """Gimbal-manager setpoints the mock received in the window."""
+    gimbal_rate_deg_s: float | None
+    """Mean angular speed of the mock gimbal over the window (its attitude status): a slewing
+    view makes the event camera, and so the simulator, far busier."""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def processed_fps(self) -> float:
+        return self.frames_processed / self.window_s
+
+    @property
+    def delivered_fps(self) -> float:
+        return self.frames_received / self.window_s
+
+    @property
+    def events_per_s(self) -> float:
+        return self.events / self.window_s
+
+    def lines(self) -> list[str]:
+        c = self.config
+        la0, la1 = self.load_avg_start, self.load_avg_end
+        out = [
+            f"service bench: {c.width}x{c.height} @ {c.fps:g} fps, events {'on' if c.events else 'off'}, "
+            f"tracker {c.tracker}, {c.flavour}, {self.window_s:.1f} s window, "
+            f"{c.command_hz:g} Hz COMMAND_LONG"
+            + "".join(f", {k}={v}" for k, v in c.source_options),
+            f"  load average {la0[0]:.2f} → {la1[0]:.2f} (1 min), {os.cpu_count()} CPUs",
+            f"  track command: ACK result {self.track_ack_result} in "
+            + (f"{self.track_ack_ms:.1f} ms" if self.track_ack_ms is not None else "-"),
+            f"  {'latency (ms)':<34} {'p50':>6} {'p99':>6} {'max':>6} {'count':>7}",
+            f"  {'ACK at the GCS (send → ACK)':<34} {self.ack_gcs.cells()}",
+        ]
+        names = {"ack": "ACK in the service (rx → ACK sent)",
+                 "frame_to_status": "frame → tracking status sent",
+                 "frame_to_gimbal": "frame → gimbal setpoint sent", "track": "tracker update",
+                 "capture": "capture (arrival → taken)", "events": "event assembly"}
+        for stage, label in names.items():
+            if stage in self.stages:
+                out.append(f"  {label:<34} {self.stages[stage].cells()}")
+        out += [
+            f"  commands: {self.commands_sent} sent, {self.commands_retried} retried, "
+            f"{self.commands_timed_out} timed out",
+            f"  frames: {self.frames_processed} processed ({self.processed_fps:.1f} fps), "
+            f"{self.frames_received} delivered by the source ({self.delivered_fps:.1f} fps of "
+            f"{c.fps:g}), {self.frames_dropped} dropped, {self.frame_errors} errors",
+            f"  events: {self.events_per_s / 1e3:.1f} k ev/s; status messages "
+            f"{self.status_received / self.window_s:.1f}/s, gimbal setpoints "
+            f"{self.setpoints_received / self.window_s:.1f}/s; tracker {self.tracker_state_end}; "
+            "gimbal moving at " + ("-" if self.gimbal_rate_deg_s is None
+                                   else f"{self.gimbal_rate_deg_s:.1f} deg/s on average"),
+        ]
+        cpu = "-" if self.cpu_percent is None else f"{self.cpu_percent:.0f} %"
+        parts = ", ".join(f"{k} {v:.0f} %" for k, v in self.cpu_parts_percent.items())
+        rss = "-" if self.peak_rss_mb is None else f"{self.peak_rss_mb:.0f} MB"
+        out += [f"  service CPU {cpu} of one core ({parts}); peak RSS {rss}",
+                f"  bench process (mock autopilot + GCS) CPU {self.bench_cpu_percent:.0f} %"]
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        doc = dataclasses.asdict(self)
+        doc["processed_fps"] = self.processed_fps
+        doc["delivered_fps"] = self.delivered_fps
+        doc["events_per_s"] = self.events_per_s
+        return doc
+
+    def write_json(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+
+
+# ------------------------------------------------------------------------------------------------
+# the child process
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a process, seconds (``None`` without /proc)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_peak_rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def service_command(cfg: ServiceBenchConfig, mavlink_port: int, metrics_port: int,
+                    start_monotonic_s: float, max_duration_s: float) -> list[str]:
+    """The ``flightsvc run`` command line of the service under test."""
+    return [
+        sys.executable, "-m", "flightsvc", "run", "--source", "synthetic",
+        "--size", f"{cfg.width}x{cfg.height}", "--fps", f"{cfg.fps:g}",
+        *(["--events"] if cfg.events else []), "--tracker", cfg.tracker, "--flavour", cfg.flavour,
+        "--seed", str(cfg.seed), "--mavlink", f"udpout://127.0.0.1:{mavlink_port}",
+        "--metrics", f"127.0.0.1:{metrics_port}",
+        "--option", f"start_monotonic_s={start_monotonic_s!r}",
+        *(arg for key, value in cfg.source_options for arg in ("--option", f"{key}={value}")),
+        "--duration", f"{max_duration_s:.0f}",
+    ]
+
+
+# ------------------------------------------------------------------------------------------------
+# the run
+
+
+async def run_service_bench(cfg: ServiceBenchConfig,
+                            progress: Callable[[str], None] | None = None) -> ServiceBenchReport:
+    """Run the bench (see the module docstring); ``progress`` gets a status line now and then."""
+    from flightsvc.scenario import closed_loop_mock_config, closed_loop_spec
+    from sim import Scene
+    from sim.mock_autopilot import (
+        CommandHandle,
+        CommandState,
+        Direction,
+        Flavour,
+        MockAutopilot,
+        MockAutopilotRunner,
+    )
+
+    say = progress or (lambda _line: None)
+    spec = closed_loop_spec(seed=cfg.seed, fps=cfg.fps, width=cfg.width, height=cfg.height)
+    mock_cfg = closed_loop_mock_config(spec, Flavour.parse(cfg.flavour), gcs=True,
+                                       offset_norm=cfg.offset_norm, aim_time_s=cfg.command_scene_s)
+    status_hz = cfg.status_hz if cfg.status_hz is not None else min(cfg.fps, 100.0)
+    assert mock_cfg.gcs is not None
+    mock_cfg = dataclasses.replace(mock_cfg, gcs=dataclasses.replace(
+        mock_cfg.gcs, tracking_status_interval_us=max(10_000, round(1e6 / status_hz))))
+    mock = MockAutopilot(mock_cfg)
+    gcs = mock.gcs
+    assert gcs is not None
+    scene = Scene(spec)
+    mav_port = _free_port(socket.SOCK_DGRAM)
+    metrics_port = _free_port(socket.SOCK_STREAM)
+    start = time.monotonic() + cfg.lead_s
+    budget = cfg.startup_timeout_s + cfg.command_scene_s + cfg.settle_s + cfg.seconds + 30.0
+    cmd = service_command(cfg, mav_port, metrics_port, start, budget)
+    load0 = os.getloadavg()
+
+    def scene_us() -> int:
+        return round((time.monotonic() - start) * 1e6)
+
+    log = tempfile.TemporaryFile(mode="w+", prefix="flightsvc-bench-")  # noqa: SIM115 - closed below
+    proc: subprocess.Popen[str] | None = None
+    try:
+        async with MockAutopilotRunner(mock, f"udpin://127.0.0.1:{mav_port}", tick_s=0.005) as runner:
+            # the child's own interpreter and our own arguments; Popen returns at once
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,  # noqa: S603, ASYNC220
+                                    text=True)
+            say(f"service started (pid {proc.pid}): {' '.join(cmd[1:])}")
+
+            def child_alive() -> None:
+                if proc is not None and proc.poll() is not None:
+                    log.seek(0)
+                    tail = "".join(log.readlines()[-15:])
+                    raise BenchError(f"the service exited with code {proc.returncode}:\n{tail}")
+
+            async def wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+                deadline = time.monotonic() + timeout_s
+                while not predicate():
+                    child_alive()
+                    if time.monotonic() > deadline:
+                        raise BenchError(f"timed out after {timeout_s:g} s waiting for {what}")
+                    with contextlib.suppress(TimeoutError):
+                        await runner.wait_until(predicate, 0.25)
+
+            # 1. up: the GCS discovered the camera, the scene reached the command time
+            def discovered() -> bool:
+                cam = gcs.cameras.get(CAMERA)
+                return cam is not None and cam.discovered
+
+            await wait(discovered, cfg.startup_timeout_s + cfg.lead_s, "the camera's discovery")
+            await wait(lambda: scene_us() >= cfg.command_scene_s * 1e6, cfg.startup_timeout_s,
+                       "the command time")
+            reading = await _scrape_until_up(metrics_port, child_alive, 10.0)
+            say(f"camera discovered; {reading.counter('frames')} frames so far; "
+                f"scene time {scene_us() / 1e6:.1f} s")
+
+            # 2. the operator draws the target's box
+            t_cmd = scene_us()
+            vis = scene.visibility_at(t_cmd, mock.gimbal_attitude())
+            if vis.box is None:
+                raise BenchError(f"the target is not visible at scene time {t_cmd / 1e6:.2f} s "
+                                 f"(in view: {vis.in_view}); try a larger --lead or offset")
+            b = vis.box
+            W, H = spec.width_px, spec.height_px
+            track = gcs.track_rectangle(CAMERA, b.x / W, b.y / H, (b.x + b.w) / W, (b.y + b.h) / H)
+            await runner.wait_command(track, timeout_s=10.0)
+            track_ms = ((track.ack_us - track.sent_us[0]) / 1e3
+                        if track.ack_us is not None and track.sent_us else None)
+            say(f"track command {b.as_tuple()} → ACK result {track.result}")
+
+            # 3. COMMAND_LONGs at command_hz from now on; the window opens after settle_s
+            handles: list[tuple[float, CommandHandle]] = []
+
+            async def commands() -> None:
+                period = 1.0 / cfg.command_hz
+                nxt = time.monotonic()
+                while True:
+                    handles.append((time.monotonic(), gcs.send_command(
+                        CAMERA, _MAV_CMD_REQUEST_MESSAGE, float(_CAMERA_INFORMATION))))
+                    nxt += period
+                    await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+
+            sender = asyncio.create_task(commands(), name="bench-commands")
+            try:
+                await asyncio.sleep(cfg.settle_s)
+                child_alive()
+                first = await scrape_metrics("127.0.0.1", metrics_port)
+                w0, cpu0, bench0 = time.monotonic(), _proc_cpu_s(proc.pid), time.process_time()
+                rx0 = _count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
+                sp0 = _setpoints(mock)
+                last_print = w0
+                prev = first
+                while (now := time.monotonic()) < w0 + cfg.seconds:
+                    await asyncio.sleep(min(cfg.progress_s, w0 + cfg.seconds - now))
+                    child_alive()
+                    if time.monotonic() - last_print >= cfg.progress_s * 0.99:
+                        cur = await scrape_metrics("127.0.0.1", metrics_port)
+                        say(_progress_line(cur, prev, first, time.monotonic() - last_print,
+                                           time.monotonic() - w0, handles, w0))
+                        prev, last_print = cur, time.monotonic()
+                w1 = time.monotonic()
+                last = await scrape_metrics("127.0.0.1", metrics_port)
+                cpu1, bench1 = _proc_cpu_s(proc.pid), time.process_time()
+                rss = _proc_peak_rss_mb(proc.pid)
+                rx1 = _count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
+                sp1 = _setpoints(mock)
+            finally:
+                sender.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await sender
+            # let the last commands of the window be answered
+            window_handles = [h for t, h in handles if w0 <= t < w1]
+            with contextlib.suppress(BenchError):
+                await wait(lambda: all(h.done for h in window_handles), 3.0, "the last ACKs")
+            _stop(proc)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        log.close()
+
+    window = w1 - w0
+    acks = [(h.ack_us - h.sent_us[0]) / 1e3 for h in window_handles
+            if h.state is CommandState.DONE and h.ack_us is not None and h.attempts == 1]
+    stages = {name: Quantiles.of_histogram(last.histogram(name).since(first.histogram(name)))
+              for name in ("ack", "frame_to_status", "frame_to_gimbal", "track", "capture", "events")}
+
+    def delta(name: str) -> int:
+        return last.counter(name) - first.counter(name)
+
+    cpu_pct = (cpu1 - cpu0) / window * 100.0 if cpu0 is not None and cpu1 is not None else None
+    c0, c1 = first.cpu_seconds(), last.cpu_seconds()
+    parts = {k: (c1[k] - c0.get(k, 0.0)) / window * 100.0 for k in sorted(c1) if k != "process"}
+    if "process" in c1:
+        parts["other"] = (c1["process"] - c0.get("process", 0.0)) / window * 100.0 - sum(parts.values())
+    state = last.tracker_state()
+    return ServiceBenchReport(
+        config=cfg, command=cmd, window_s=window, load_avg_start=load0, load_avg_end=os.getloadavg(),
+        track_ack_result=track.result, track_ack_ms=track_ms, ack_gcs=Quantiles.of_values(acks),
+        commands_sent=len(window_handles),
+        commands_retried=sum(1 for h in window_handles if h.attempts > 1),
+        commands_timed_out=sum(1 for h in window_handles if h.state is CommandState.TIMED_OUT),
+        stages=stages, frames_processed=delta("frames"), frames_received=delta("frames_received"),
+        frames_dropped=delta("frames_dropped"), frame_errors=delta("frame_errors"),
+        events=delta("events"), cpu_percent=cpu_pct, cpu_parts_percent=parts, peak_rss_mb=rss,
+        bench_cpu_percent=(bench1 - bench0) / window * 100.0,
+        tracker_state_end=state.value if state is not None else None,
+        status_received=rx1 - rx0, setpoints_received=sp1 - sp0,
+        gimbal_rate_deg_s=_gimbal_rate_deg_s(mock, w0, w1),
+        extra={"scene_time_at_command_s": t_cmd / 1e6, "status_hz_requested": status_hz,
+               "track_box_px": list(b.as_tuple())},
+    )
+
+
+async def _scrape_until_up(port: int, alive: Callable[[], None], timeout_s: float) -> MetricsReading:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        alive()
+        try:
+            return await scrape_metrics("127.0.0.1", port, timeout_s=2.0)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise BenchError(f"the service's metrics endpoint on port {port} did not answer") from None
+            await asyncio.sleep(0.2)
+
+
+def _count(mock: Any, name: str, direction: Any) -> int:
+    return len(mock.recorder.messages(name, direction))
+
+
+def _gimbal_rate_deg_s(mock: Any, w0: float, w1: float) -> float | None:
+    """Angle the mock gimbal turned through (pitch and yaw, from its attitude status
+    quaternions) over the window, per second."""
+    from sim.mock_autopilot import Direction, euler_from_quaternion
+
+    msgs = mock.recorder.messages("GIMBAL_DEVICE_ATTITUDE_STATUS", Direction.TX,
+                                  since_us=round(w0 * 1e6), until_us=round(w1 * 1e6))
+    if len(msgs) < 2:
+        return None
+    turned = 0.0
+    prev = None
+    for m in msgs:
+        w, x, y, z = (float(v) for v in m.msg.q)
+        _, pitch, yaw = euler_from_quaternion((w, x, y, z))
+        if prev is not None:
+            turned += math.hypot(pitch - prev[0], math.remainder(yaw - prev[1], math.tau))
+        prev = (pitch, yaw)
+    span_s = (int(msgs[-1].t_us) - int(msgs[0].t_us)) / 1e6
+    return math.degrees(turned) / span_s if span_s > 0 else None
+
+
+def _setpoints(mock: Any) -> int:
+    from sim.mock_autopilot import Direction
+
+    return sum(_count(mock, n, Direction.RX) for n in
+               ("GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_MANAGER_SET_ATTITUDE"))
+
+
+def _progress_line(cur: MetricsReading, prev: MetricsReading, first: MetricsReading, dt: float,
+                   elapsed: float, handles: list[tuple[float, Any]], w0: float) -> str:
+    fps = (cur.counter("frames") - prev.counter("frames")) / dt
+    trk = cur.histogram("track").since(prev.histogram("track")).quantile(0.5)
+    done = [h for t, h in handles if t >= w0 and h.ack_us is not None]
+    state = cur.tracker_state()
+    cpu = cur.cpu_seconds().get("process", 0.0) - prev.cpu_seconds().get("process", 0.0)
+    return (f"  {elapsed:5.1f} s: {fps:5.1f} fps processed, "
+            f"{cur.counter('frames_dropped') - first.counter('frames_dropped')} dropped, "
+            f"track p50 {trk if trk is not None else math.nan:.1f} ms, {len(done)} ACKs, "
+            f"tracker {state.value if state else '?'}, service CPU {cpu / dt * 100:.0f} %")
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    """SIGTERM (the service shuts down cleanly), then wait; kill after 15 s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)

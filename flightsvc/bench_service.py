@@ -7,6 +7,16 @@ gimbal, QGC-like GCS) in this process. The scene clock of the child is pinned to
 target's box as an operator would and sends the track command, then one COMMAND_LONG the camera
 answers (REQUEST_MESSAGE for CAMERA_INFORMATION) at ``command_hz`` while tracking.
 
+``source="replay"`` (``--source replay --input DIR``) runs ``flightsvc run --source replay
+--input DIR`` instead: a recording (``flightsvc sim record``: every frame of a 640x480, 30 fps
+flight with events, which the live synthetic camera cannot render in real time on a small
+computer) played back at its recorded rate, latest-wins like a camera, so the CPU and RSS are the
+service's without a renderer (frame decoding and event-file reading, which a real camera driver
+does not do, are counted apart). Its clock is pinned the same way; the GCS draws the recording's
+ground-truth box of the frame due at the command time. The gimbal is steered as in flight, but the
+replayed view does not follow it, so the report also says on how many tracking statuses the
+reported box centre lay in the recorded true box.
+
 Measured over the steady window (``seconds`` after the track command was acknowledged and
 ``settle_s`` more):
 
@@ -16,8 +26,10 @@ Measured over the steady window (``seconds`` after the track command was acknowl
   update, ACK inside the service, capture, event assembly;
 * frames processed / delivered by the source / dropped, event rate;
 * CPU of the service process (``/proc/PID/stat`` utime + stime over wall, % of one core), split by
-  the service's own account into the simulated camera (frame rendering, event simulation), the
-  tracker's worker thread and the rest (event loop: MAVLink, gimbal, status); peak RSS (VmHWM).
+  the service's own account into the source (synthetic: frame rendering, event simulation; replay:
+  frame decoding, event-file reading), the tracker's worker thread and the rest (event loop:
+  MAVLink, gimbal, status); peak RSS (VmHWM);
+* the GCS's tracking statuses: how many were ACTIVE (and, replay, on the recorded target).
 
 Timing lives here, in the application layer. Nothing is asserted about speed: the report says
 what this machine did, with its load average.
@@ -40,10 +52,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
 
 from flightsvc.errors import FlightsvcError
 from flightsvc.stats import HistogramSnapshot, MetricsReading, scrape_metrics
+
+if TYPE_CHECKING:
+    from perception.types import BoxPx
 
 __all__ = ["BenchError", "ServiceBenchConfig", "ServiceBenchReport", "run_service_bench"]
 
@@ -51,6 +69,12 @@ CAMERA = (1, 100)
 """The child's camera component: system 1 (outbound link, no --sysid), component 100."""
 _MAV_CMD_REQUEST_MESSAGE = 512
 _CAMERA_INFORMATION = 259
+_TRACKING_STATUS_ACTIVE = 1
+SOURCES = ("synthetic", "replay")
+_PART_LABELS = {
+    "synthetic": {"source_frames": "camera rendering", "source_events": "event simulation"},
+    "replay": {"source_frames": "frame decoding", "source_events": "event-file reading"},
+}
 
 
 class BenchError(FlightsvcError):
@@ -83,9 +107,20 @@ class ServiceBenchConfig:
     startup_timeout_s: float = 90.0
     progress_s: float = 2.0
     source_options: tuple[tuple[str, str], ...] = ()
-    """Extra ``--option KEY=VALUE`` for the synthetic driver, e.g. ``("esim_substeps", "16")``."""
+    """Extra ``--option KEY=VALUE`` for the driver, e.g. ``("esim_substeps", "16")``."""
+    source: str = "synthetic"
+    """``synthetic`` (the live camera renders the scene) or ``replay`` (``input`` played back in
+    real time; size, rate and events are the recording's)."""
+    input: Path | None = None
+    """The recording ``source="replay"`` plays (``flightsvc sim record`` / ``run --record``)."""
+    profile: Path | None = None
+    """Run the service under cProfile and write its stats here (main thread: the event loop)."""
 
     def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
+        if (self.source == "replay") != (self.input is not None):
+            raise ValueError("input is the recording of source 'replay' (and only of it)")
         positive = {"seconds": self.seconds, "fps": self.fps, "command_hz": self.command_hz,
                     "lead_s": self.lead_s, "startup_timeout_s": self.startup_timeout_s,
                     "progress_s": self.progress_s}
@@ -163,7 +198,13 @@ class ServiceBenchReport:
     """Gimbal-manager setpoints the mock received in the window."""
     gimbal_rate_deg_s: float | None
     """Mean angular speed of the mock gimbal over the window (its attitude status): a slewing
-    view makes the event camera, and so the simulator, far busier."""
+    view makes the event camera, and so the simulator, far busier (replay: the view does not
+    follow the gimbal)."""
+    status_active: int = 0
+    """Of ``status_received``, those with the ACTIVE flag (the tracker reports the target)."""
+    status_on_target: int | None = None
+    """Replay: of ``status_active``, those whose box centre lies in the recorded true box of the
+    frame due one frame period before the status arrived (``None``: synthetic)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -181,11 +222,14 @@ class ServiceBenchReport:
     def lines(self) -> list[str]:
         c = self.config
         la0, la1 = self.load_avg_start, self.load_avg_end
+        source = (f"replay of {c.input} (real time)" if c.source == "replay"
+                  else "synthetic camera (live rendering)")
         out = [
             f"service bench: {c.width}x{c.height} @ {c.fps:g} fps, events {'on' if c.events else 'off'}, "
             f"tracker {c.tracker}, {c.flavour}, {self.window_s:.1f} s window, "
             f"{c.command_hz:g} Hz COMMAND_LONG"
             + "".join(f", {k}={v}" for k, v in c.source_options),
+            f"  source: {source}",
             f"  load average {la0[0]:.2f} → {la1[0]:.2f} (1 min), {os.cpu_count()} CPUs",
             f"  track command: ACK result {self.track_ack_result} in "
             + (f"{self.track_ack_ms:.1f} ms" if self.track_ack_ms is not None else "-"),
@@ -209,10 +253,19 @@ class ServiceBenchReport:
             f"{self.status_received / self.window_s:.1f}/s, gimbal setpoints "
             f"{self.setpoints_received / self.window_s:.1f}/s; tracker {self.tracker_state_end}; "
             "gimbal moving at " + ("-" if self.gimbal_rate_deg_s is None
-                                   else f"{self.gimbal_rate_deg_s:.1f} deg/s on average"),
+                                   else f"{self.gimbal_rate_deg_s:.1f} deg/s on average")
+            + (" (the replayed view does not follow it)" if c.source == "replay" else ""),
         ]
+        if self.status_received:
+            line = (f"  tracking statuses: {self.status_active} of {self.status_received} ACTIVE "
+                    f"({self.status_active / self.status_received:.0%})")
+            if self.status_on_target is not None and self.status_active:
+                line += (f"; box centre in the recorded true box on {self.status_on_target} "
+                         f"({self.status_on_target / self.status_active:.0%})")
+            out.append(line)
         cpu = "-" if self.cpu_percent is None else f"{self.cpu_percent:.0f} %"
-        parts = ", ".join(f"{k} {v:.0f} %" for k, v in self.cpu_parts_percent.items())
+        labels = _PART_LABELS.get(c.source, {})
+        parts = ", ".join(f"{labels.get(k, k)} {v:.0f} %" for k, v in self.cpu_parts_percent.items())
         rss = "-" if self.peak_rss_mb is None else f"{self.peak_rss_mb:.0f} MB"
         out += [f"  service CPU {cpu} of one core ({parts}); peak RSS {rss}",
                 f"  bench process (mock autopilot + GCS) CPU {self.bench_cpu_percent:.0f} %"]
@@ -220,6 +273,7 @@ class ServiceBenchReport:
 
     def to_json(self) -> dict[str, Any]:
         doc = dataclasses.asdict(self)
+        doc["config"] = {k: str(v) if isinstance(v, Path) else v for k, v in doc["config"].items()}
         doc["processed_fps"] = self.processed_fps
         doc["delivered_fps"] = self.delivered_fps
         doc["events_per_s"] = self.events_per_s
@@ -262,16 +316,102 @@ def _proc_peak_rss_mb(pid: int) -> float | None:
 def service_command(cfg: ServiceBenchConfig, mavlink_port: int, metrics_port: int,
                     start_monotonic_s: float, max_duration_s: float) -> list[str]:
     """The ``flightsvc run`` command line of the service under test."""
+    python = [sys.executable, *(["-m", "cProfile", "-o", str(cfg.profile)] if cfg.profile else [])]
+    if cfg.source == "replay":
+        source = ["--source", "replay", "--input", str(cfg.input),
+                  *([] if cfg.events else ["--option", "events=false"])]
+    else:
+        source = ["--source", "synthetic", "--size", f"{cfg.width}x{cfg.height}",
+                  "--fps", f"{cfg.fps:g}", *(["--events"] if cfg.events else []),
+                  "--seed", str(cfg.seed)]
     return [
-        sys.executable, "-m", "flightsvc", "run", "--source", "synthetic",
-        "--size", f"{cfg.width}x{cfg.height}", "--fps", f"{cfg.fps:g}",
-        *(["--events"] if cfg.events else []), "--tracker", cfg.tracker, "--flavour", cfg.flavour,
-        "--seed", str(cfg.seed), "--mavlink", f"udpout://127.0.0.1:{mavlink_port}",
+        *python, "-m", "flightsvc", "run", *source, "--tracker", cfg.tracker,
+        "--flavour", cfg.flavour, "--mavlink", f"udpout://127.0.0.1:{mavlink_port}",
         "--metrics", f"127.0.0.1:{metrics_port}",
         "--option", f"start_monotonic_s={start_monotonic_s!r}",
         *(arg for key, value in cfg.source_options for arg in ("--option", f"{key}={value}")),
         "--duration", f"{max_duration_s:.0f}",
     ]
+
+
+# ------------------------------------------------------------------------------------------------
+# the recording a replay bench plays
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Recording:
+    """Frame times (from the first frame, µs) and ground-truth boxes of the replayed recording."""
+
+    t_us: npt.NDArray[np.int64]
+    boxes: npt.NDArray[np.float64]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_us[-1]) / 1e6
+
+    def due(self, scene_us: int) -> int | None:
+        """The last frame due by ``scene_us`` (``None`` before the first)."""
+        k = int(np.searchsorted(self.t_us, scene_us, side="right")) - 1
+        return k if k >= 0 else None
+
+    def box(self, k: int | None) -> BoxPx | None:
+        from perception.types import BoxPx
+
+        if k is None or k >= len(self.boxes) or not np.isfinite(self.boxes[k]).all():
+            return None
+        return BoxPx(*(float(v) for v in self.boxes[k]))
+
+
+def _open_recording(cfg: ServiceBenchConfig) -> tuple[ServiceBenchConfig, _Recording]:
+    """The recording of a replay bench, and the config with its size, rate, events and seed."""
+    from flightsvc.errors import SequenceFormatError
+    from flightsvc.io.sequence import open_sequence
+
+    assert cfg.input is not None
+    try:
+        seq = open_sequence(cfg.input)
+    except (SequenceFormatError, OSError) as exc:
+        raise BenchError(f"cannot replay {cfg.input}: {exc}") from None
+    if len(seq) < 2:
+        raise BenchError(f"{cfg.input} holds {len(seq)} frame(s)")
+    seed = seq.info.get("seed")
+    fps = seq.fps if math.isfinite(seq.fps) and seq.fps > 0 else cfg.fps
+    cfg = dataclasses.replace(
+        cfg, width=seq.width, height=seq.height, fps=fps, events=cfg.events and seq.has_events,
+        seed=seed if isinstance(seed, int) and not isinstance(seed, bool) else cfg.seed)
+    ts = np.asarray(seq.timestamps_us, dtype=np.int64)
+    rec = _Recording(ts - ts[0], np.asarray(seq.groundtruth, dtype=np.float64))
+    need_s = cfg.command_scene_s + cfg.settle_s + cfg.seconds + 2.0
+    if rec.duration_s < need_s:
+        raise BenchError(
+            f"{cfg.input} is {rec.duration_s:.1f} s long; the bench needs {need_s:.1f} s (track "
+            f"command at {cfg.command_scene_s:g} s, {cfg.settle_s:g} s settling, a {cfg.seconds:g} s "
+            "window, 2 s margin): record a longer flight or shorten --seconds")
+    if not any(rec.box(k) is not None for k in range(len(rec.t_us))):
+        raise BenchError(f"{cfg.input} has no ground-truth box: the GCS cannot draw the target")
+    return cfg, rec
+
+
+def _on_target(msgs: list[Any], rec: _Recording, start_s: float, width: int, height: int,
+               fps: float) -> int:
+    """Tracking statuses whose box (or point) centre lies in the true box of the frame due one
+    frame period before the status arrived (about the frame its result came from)."""
+    from mav_bridge.messages import TrackingMode
+
+    hits = 0
+    lag_us = round(1e6 / fps)
+    for m in msgs:
+        box = rec.box(rec.due(m.t_us - round(start_s * 1e6) - lag_us))
+        if box is None:
+            continue
+        msg = m.msg
+        if int(msg.tracking_mode) == TrackingMode.RECTANGLE:
+            u = (float(msg.rec_top_x) + float(msg.rec_bottom_x)) / 2.0 * width
+            v = (float(msg.rec_top_y) + float(msg.rec_bottom_y)) / 2.0 * height
+        else:
+            u, v = float(msg.point_x) * width, float(msg.point_y) * height
+        hits += box.x <= u <= box.x + box.w and box.y <= v <= box.y + box.h
+    return hits
 
 
 # ------------------------------------------------------------------------------------------------
@@ -293,6 +433,9 @@ async def run_service_bench(cfg: ServiceBenchConfig,
     )
 
     say = progress or (lambda _line: None)
+    recording: _Recording | None = None
+    if cfg.source == "replay":
+        cfg, recording = _open_recording(cfg)
     spec = closed_loop_spec(seed=cfg.seed, fps=cfg.fps, width=cfg.width, height=cfg.height)
     mock_cfg = closed_loop_mock_config(spec, Flavour.parse(cfg.flavour), gcs=True,
                                        offset_norm=cfg.offset_norm, aim_time_s=cfg.command_scene_s)
@@ -303,7 +446,7 @@ async def run_service_bench(cfg: ServiceBenchConfig,
     mock = MockAutopilot(mock_cfg)
     gcs = mock.gcs
     assert gcs is not None
-    scene = Scene(spec)
+    scene = Scene(spec) if recording is None else None
     mav_port = _free_port(socket.SOCK_DGRAM)
     metrics_port = _free_port(socket.SOCK_STREAM)
     start = time.monotonic() + cfg.lead_s
@@ -351,13 +494,23 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                 f"scene time {scene_us() / 1e6:.1f} s")
 
             # 2. the operator draws the target's box
-            t_cmd = scene_us()
-            vis = scene.visibility_at(t_cmd, mock.gimbal_attitude())
-            if vis.box is None:
-                raise BenchError(f"the target is not visible at scene time {t_cmd / 1e6:.2f} s "
-                                 f"(in view: {vis.in_view}); try a larger --lead or offset")
-            b = vis.box
-            W, H = spec.width_px, spec.height_px
+            if recording is None:
+                assert scene is not None
+                t_cmd = scene_us()
+                vis = scene.visibility_at(t_cmd, mock.gimbal_attitude())
+                if vis.box is None:
+                    raise BenchError(f"the target is not visible at scene time {t_cmd / 1e6:.2f} s "
+                                     f"(in view: {vis.in_view}); try a larger --lead or offset")
+                b = vis.box
+            else:  # the recorded true box of the frame being played
+                rec = recording
+                await wait(lambda: rec.box(rec.due(scene_us())) is not None, rec.duration_s,
+                           "a recorded frame with the target in view")
+                t_cmd = scene_us()
+                box = rec.box(rec.due(t_cmd))
+                assert box is not None
+                b = box
+            W, H = cfg.width, cfg.height
             track = gcs.track_rectangle(CAMERA, b.x / W, b.y / H, (b.x + b.w) / W, (b.y + b.h) / H)
             await runner.wait_command(track, timeout_s=10.0)
             track_ms = ((track.ack_us - track.sent_us[0]) / 1e3
@@ -400,6 +553,9 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                 rss = _proc_peak_rss_mb(proc.pid)
                 rx1 = _count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
                 sp1 = _setpoints(mock)
+                statuses = mock.recorder.messages(
+                    "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX, since_us=round(w0 * 1e6),
+                    until_us=round(w1 * 1e6))
             finally:
                 sender.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -430,6 +586,9 @@ async def run_service_bench(cfg: ServiceBenchConfig,
     if "process" in c1:
         parts["other"] = (c1["process"] - c0.get("process", 0.0)) / window * 100.0 - sum(parts.values())
     state = last.tracker_state()
+    active = [m for m in statuses if int(m.msg.tracking_status) & _TRACKING_STATUS_ACTIVE]
+    on_target = (_on_target(active, recording, start, cfg.width, cfg.height, cfg.fps)
+                 if recording is not None else None)
     return ServiceBenchReport(
         config=cfg, command=cmd, window_s=window, load_avg_start=load0, load_avg_end=os.getloadavg(),
         track_ack_result=track.result, track_ack_ms=track_ms, ack_gcs=Quantiles.of_values(acks),
@@ -443,6 +602,7 @@ async def run_service_bench(cfg: ServiceBenchConfig,
         tracker_state_end=state.value if state is not None else None,
         status_received=rx1 - rx0, setpoints_received=sp1 - sp0,
         gimbal_rate_deg_s=_gimbal_rate_deg_s(mock, w0, w1),
+        status_active=len(active), status_on_target=on_target,
         extra={"scene_time_at_command_s": t_cmd / 1e6, "status_hz_requested": status_hz,
                "track_box_px": list(b.as_tuple())},
     )

@@ -41,6 +41,18 @@ def _cmd_sim_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sim_record(args: argparse.Namespace) -> int:
+    from flightsvc.simexport import record_synthetic_flight
+
+    w, h = args.size
+    stat = record_synthetic_flight(Path(args.out_dir), width=w, height=h, fps=args.fps,
+                                   duration_s=args.duration, events=args.events, seed=args.seed,
+                                   esim_substeps=args.esim_substeps, progress=not args.quiet)
+    print(f"recorded {stat.frames} frames ({w}x{h} @ {args.fps:g} fps, target in view on "
+          f"{stat.visible_frames}), {stat.events:,} events in {stat.seconds:.1f} s → {stat.path}")
+    return 0
+
+
 def _cmd_sim_preview(args: argparse.Namespace) -> int:
     from flightsvc.io.sequence import open_sequence
     from flightsvc.viz import write_contact_sheet
@@ -224,13 +236,21 @@ def _cmd_bench_esim(args: argparse.Namespace) -> int:
 def _cmd_bench_service(args: argparse.Namespace) -> int:
     import asyncio
 
-    from flightsvc.bench_service import ServiceBenchConfig, run_service_bench
+    from flightsvc.bench_service import BenchError, ServiceBenchConfig, run_service_bench
 
-    w, h = args.size
-    cfg = ServiceBenchConfig(seconds=args.seconds, width=w, height=h, fps=args.fps,
+    replay = args.source == "replay"
+    if replay != (args.input is not None):
+        raise BenchError("--input DIR is the recording of --source replay (and only of it)")
+    if replay and (args.size is not None or args.fps is not None or args.seed is not None):
+        raise BenchError("--size, --fps and --seed come from the recording with --source replay")
+    w, h = args.size or (640, 480)
+    cfg = ServiceBenchConfig(seconds=args.seconds, width=w, height=h, fps=args.fps or 30.0,
                              events=args.events, tracker=args.tracker, flavour=args.flavour,
-                             seed=args.seed, command_hz=args.command_hz, status_hz=args.status_hz,
-                             source_options=tuple(args.option or ()))
+                             seed=args.seed if args.seed is not None else 7,
+                             command_hz=args.command_hz, status_hz=args.status_hz,
+                             source_options=tuple(args.option or ()), source=args.source,
+                             input=Path(args.input) if replay else None,
+                             profile=Path(args.profile) if args.profile else None)
 
     def progress(line: str) -> None:
         if not args.quiet:
@@ -256,12 +276,17 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, max_sequences=args.max_sequences)
     if args.feature_window:
         cfg = dataclasses.replace(cfg, feature_window=True)
+    cfg = dataclasses.replace(cfg, search_centre=args.search_centre, train_branches=args.train_branches,
+                              bias=not args.no_bias)
     out = Path(args.out)
     command = (f"flightsvc train tracker --steps {args.steps} --seed {args.seed} "
                f"--minutes {args.minutes:g} --out {args.out}"
                + (f" --crop {args.crop}" if args.crop is not None else "")
                + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
-               + (" --feature-window" if args.feature_window else ""))
+               + (" --feature-window" if args.feature_window else "")
+               + (f" --search-centre {args.search_centre}" if args.search_centre != "own" else "")
+               + (f" --train-branches {args.train_branches}" if args.train_branches != "all" else "")
+               + (" --no-bias" if args.no_bias else ""))
     t0 = time.perf_counter()
     result = train_tracker(out, minutes=args.minutes, steps=args.steps, seed=args.seed, config=cfg,
                            command=command, show_progress=not args.quiet,
@@ -653,28 +678,36 @@ def _build_parser() -> argparse.ArgumentParser:
     b_trk.add_argument("--crop-px", dest="crop_px", type=int, help="fusion search crop (default 64)")
     b_trk.set_defaults(func=_cmd_bench_tracker)
     b_svc = bench_sub.add_parser(
-        "service", help="the whole service end to end: `flightsvc run` (synthetic camera) in a child "
-                        "process against the mock autopilot + GCS over UDP; ACK, frame→status/gimbal "
-                        "and tracker latencies, frames, events, CPU and peak RSS")
+        "service", help="the whole service end to end: `flightsvc run` (synthetic camera, or a "
+                        "recording replayed in real time) in a child process against the mock "
+                        "autopilot + GCS over UDP; ACK, frame→status/gimbal and tracker latencies, "
+                        "frames, events, CPU and peak RSS")
+    b_svc.add_argument("--source", choices=["synthetic", "replay"], default="synthetic",
+                       help="synthetic: the live camera renders the scene (default); replay: "
+                            "--input played back at its recorded rate (no renderer)")
+    b_svc.add_argument("--input", metavar="DIR",
+                       help="--source replay: the recording (e.g. from `flightsvc sim record`)")
     b_svc.add_argument("--seconds", type=float, default=20.0,
                        help="measured steady window after the track command (default 20)")
-    b_svc.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
-                       help="synthetic camera size (default 640x480)")
-    b_svc.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
+    b_svc.add_argument("--size", type=_size, metavar="WxH",
+                       help="synthetic camera size (default 640x480; replay: the recording's)")
+    b_svc.add_argument("--fps", type=float,
+                       help="synthetic camera frame rate (default 30; replay: the recording's)")
     b_svc.add_argument("--events", action=argparse.BooleanOptionalAction, default=True,
-                       help="simulate the event camera too (default: on)")
+                       help="simulate (replay: play) the event camera too (default: on)")
     b_svc.add_argument("--tracker", default="fusion", type=_tracker_spec, metavar="TRACKER",
                        help="tracker name or NAME:key=value,... (default fusion)")
     b_svc.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot",
                        help="mock autopilot and gimbal protocol (default ardupilot)")
-    b_svc.add_argument("--seed", type=int, default=7, help="closed-loop scene seed (default 7)")
+    b_svc.add_argument("--seed", type=int, help="closed-loop scene seed (default 7)")
     b_svc.add_argument("--command-hz", dest="command_hz", type=float, default=10.0,
                        help="COMMAND_LONGs (REQUEST_MESSAGE) per second while tracking (default 10)")
     b_svc.add_argument("--status-hz", dest="status_hz", type=float,
                        help="CAMERA_TRACKING_IMAGE_STATUS rate the GCS asks for (default: --fps)")
     b_svc.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
-                       help="synthetic driver option for the service, e.g. esim_substeps=16 "
-                            "(repeatable)")
+                       help="driver option for the service, e.g. esim_substeps=16 (repeatable)")
+    b_svc.add_argument("--profile", metavar="FILE",
+                       help="run the service under cProfile, stats to FILE (its event loop thread)")
     b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_svc.set_defaults(func=_cmd_bench_service)
@@ -692,6 +725,14 @@ def _build_parser() -> argparse.ArgumentParser:
                        help="only the first N hdr-train sequences (smoke runs)")
     t_trk.add_argument("--feature-window", dest="feature_window", action="store_true",
                        help="cosine-window the features in training as in tracking")
+    t_trk.add_argument("--search-centre", dest="search_centre", choices=["own", "template"], default="own",
+                       help="centre search crops on each frame's box (own, default) or where the "
+                            "template was (template, as UDT)")
+    t_trk.add_argument("--train-branches", dest="train_branches", choices=["all", "events"],
+                       default="all", help="train every branch (default) or only the event branch, "
+                                           "keeping the frame branch and decoder at the random init")
+    t_trk.add_argument("--no-bias", dest="no_bias", action="store_true",
+                       help="conv layers without biases (no events in, no features out)")
     t_trk.add_argument("--bank-cache", dest="bank_cache",
                        help="npz cache of the rendered crop bank (reused when the settings match)")
     t_trk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -705,6 +746,24 @@ def _build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--workers", type=int, default=2, help="parallel render processes (default 2)")
     exp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(func=_cmd_sim_export)
+    rec = sim_sub.add_parser(
+        "record", help="render a synthetic flight (the closed-loop scene, the gimbal following the "
+                       "target) with every frame, not in real time, as a recording for replays "
+                       "and `bench service --source replay`")
+    rec.add_argument("out_dir", metavar="OUT_DIR", help="recording directory (must not hold one)")
+    rec.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                     help="frame size (default 640x480)")
+    rec.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    rec.add_argument("--duration", type=float, default=28.0,
+                     help="flight seconds (default 28: a 20 s bench window and its lead-in)")
+    rec.add_argument("--events", action=argparse.BooleanOptionalAction, default=True,
+                     help="simulate the event camera too (default: on)")
+    rec.add_argument("--seed", type=int, default=7, help="closed-loop scene seed (default 7)")
+    rec.add_argument("--esim-substeps", dest="esim_substeps", type=int,
+                     help="event simulator sub-steps per frame (default: the live camera's, "
+                          "ceil(120 / fps))")
+    rec.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    rec.set_defaults(func=_cmd_sim_record)
     prev = sim_sub.add_parser("preview", help="contact-sheet PNG of a sequence (frames, events, GT)")
     prev.add_argument("seq_dir", metavar="SEQ_DIR")
     prev.add_argument("--out", help="PNG path (default SEQ_DIR/preview.png)")

@@ -78,6 +78,12 @@ class TrainConfig:
     search_scale_jitter: float = 0.05
     search_centre: Literal["own", "template"] = "own"
     """Centre of the search crops: each frame's own GT box, or the template's (module docstring)."""
+    bias: bool = True
+    """Conv biases in the trained net (:attr:`perception.tracking.fusion_net.NetConfig.bias`)."""
+    train_branches: Literal["all", "events"] = "all"
+    """``events``: keep the frame encoder, frame skip and the shared decoder at their seeded random
+    init and train only the event encoder and event skip (the random frame features measured
+    better than trained ones, docs/TRACKER.md)."""
     batch_size: int = 32
     steps: int = 2000
     lr_start: float = 1e-2
@@ -97,6 +103,8 @@ class TrainConfig:
             raise ValueError(f"bad sizes in {self}")
         if self.max_gap < 1 or self.crop_px % 8:
             raise ValueError(f"max_gap must be >= 1 and crop_px a multiple of 8: {self}")
+        if self.train_branches not in ("all", "events"):
+            raise ValueError(f"train_branches must be 'all' or 'events', got {self.train_branches!r}")
         if self.search_centre not in ("own", "template"):
             raise ValueError(f"search_centre must be 'own' or 'template', got {self.search_centre!r}")
         if not 0 < self.lr_end <= self.lr_start:
@@ -304,7 +312,11 @@ def train_on_bank(
     cfg = config
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng([cfg.seed, 2])
-    net = (_WindowedNet if cfg.feature_window else FusionNet)(NetConfig(num_bins=cfg.num_bins), seed=cfg.seed)
+    net_cls = _WindowedNet if cfg.feature_window else FusionNet
+    net = net_cls(NetConfig(num_bins=cfg.num_bins, bias=cfg.bias), seed=cfg.seed)
+    if cfg.train_branches == "events":
+        for frozen in (net.enc_f, net.feat_f, net.dec):
+            frozen.requires_grad_(False)
     udt = UDTConfig(padding=cfg.padding, lr=cfg.lr_start)
     opt = make_optimizer(net, udt)
     losses: list[float] = []

@@ -66,3 +66,60 @@ def test_bench_service_smoke(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     assert doc["config"]["width"] == 160 and doc["ack_gcs"]["count"] == report.ack_gcs.count
     assert doc["stages"]["track"]["p50_ms"] == report.stages["track"].p50_ms
+
+
+def test_bench_service_config_sources() -> None:
+    from flightsvc.bench_service import ServiceBenchConfig
+
+    with pytest.raises(ValueError, match="source must be"):
+        ServiceBenchConfig(source="camera")
+    with pytest.raises(ValueError, match="input"):
+        ServiceBenchConfig(source="replay")
+    with pytest.raises(ValueError, match="input"):
+        ServiceBenchConfig(input=Path("x"))
+    assert main(["bench", "service", "--source", "replay"]) == 2
+    assert main(["bench", "service", "--source", "replay", "--input", "x", "--size", "64x48"]) == 2
+
+
+@pytest.mark.slow
+def test_bench_service_replay_smoke(tmp_path: Path) -> None:
+    """``sim record`` a tiny flight, then the bench on its real-time replay: the GCS draws the
+    recorded true box, the service tracks it; fields present and plausible (no speed asserted)."""
+    import asyncio
+
+    from flightsvc.bench_service import BenchError, ServiceBenchConfig, run_service_bench
+
+    rec = tmp_path / "rec"
+    assert main(["sim", "record", str(rec), "--size", "160x120", "--fps", "20", "--duration", "6",
+                 "-q"]) == 0
+    short = ServiceBenchConfig(seconds=20.0, source="replay", input=rec)
+    with pytest.raises(BenchError, match="long; the bench needs"):
+        asyncio.run(run_service_bench(short))
+    cfg = ServiceBenchConfig(seconds=2.0, tracker="csrt", source="replay", input=rec,
+                             width=999, height=999, fps=99.0, lead_s=3.0, command_scene_s=0.5,
+                             settle_s=0.5, progress_s=1.0)
+    lines: list[str] = []
+    report = asyncio.run(run_service_bench(cfg, lines.append))
+    c = report.config
+    assert (c.width, c.height, c.fps, c.events) == (160, 120, 20.0, True)  # the recording's
+    assert "--source" in report.command and "replay" in report.command
+    assert report.track_ack_result == 0
+    assert 2.0 <= report.window_s < 6.0
+    assert 12 <= report.commands_sent <= 30
+    assert report.ack_gcs.count >= report.commands_sent - 2 - report.commands_retried
+    for stage in ("ack", "frame_to_status", "frame_to_gimbal", "track", "capture", "events"):
+        assert report.stages[stage].count > 0, stage
+    assert 0 < report.frames_processed <= report.frames_received + 1
+    assert report.frame_errors == 0 and report.events > 0
+    assert 0 < report.status_active <= report.status_received
+    assert report.status_on_target is not None and report.status_on_target > 0
+    assert {"perception", "source_frames", "source_events", "other"} <= set(report.cpu_parts_percent)
+    assert report.peak_rss_mb is not None and report.peak_rss_mb > 50
+    text = "\n".join(report.lines())
+    for label in ("replay of", "frame decoding", "event-file reading", "tracking statuses",
+                  "ACK at the GCS", "peak RSS"):
+        assert label in text
+    out = tmp_path / "bench.json"
+    report.write_json(out)
+    doc = json.loads(out.read_text())
+    assert doc["config"]["input"] == str(rec) and doc["config"]["source"] == "replay"

@@ -344,6 +344,24 @@ def test_replay_realtime_paces(canonical_dir: Path) -> None:
     assert run(main()) >= 0.2 / 2.0 - 0.02
 
 
+def test_replay_start_time_and_cpu_account(canonical_dir: Path) -> None:
+    start = time.monotonic() + 0.3
+
+    async def main() -> tuple[float, dict[str, float]]:
+        async with load_driver("replay", path=canonical_dir, realtime=True,
+                               start_monotonic_s=start) as src:
+            assert isinstance(src, ReplaySource)
+            first = None
+            async for _ in src.frames():
+                first = first if first is not None else time.monotonic()
+            assert first is not None
+            return first, dict(src.cpu_seconds())
+
+    first, cpu = run(main())
+    assert first >= start - 0.01
+    assert set(cpu) == {"frames", "events"} and cpu["frames"] > 0 and cpu["events"] > 0
+
+
 def test_replay_missing_dir_is_clear(tmp_path: Path) -> None:
     with pytest.raises(DriverUnavailableError, match="no such file"):
         load_driver("replay", path=tmp_path / "nope")

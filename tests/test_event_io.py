@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from flightsvc.errors import FileFormatError
 from flightsvc.io.events import (
     EVENT_FORMATS,
+    DsecH5Slicer,
     DsecH5Writer,
     detect_format,
     read_events,
@@ -153,6 +154,49 @@ def test_dsec_reads_uint32_t_with_offset_and_unsorted_is_error(tmp_path: Path) -
     with pytest.raises(FileFormatError, match="backwards") as err:
         read_events(path)
     assert (err.value.offset, err.value.unit) == (2, "event")
+
+
+@pytest.mark.parametrize("block", [1, 7, 4096, 1 << 16])
+def test_dsec_slicer_matches_slices_of_the_whole_file(tmp_path: Path, block: int) -> None:
+    from perception.events import slice_by_time
+
+    packet = random_packet(8, 20_000, 64, 48)
+    path = tmp_path / "ev.h5"
+    write_dsec_h5(path, packet)
+    whole = read_events(path)
+    rng = np.random.default_rng(block)
+    edges = np.sort(rng.integers(packet.t0_us - 50_000, packet.t1_us + 50_000, 60))
+    edges = np.concatenate((edges[:30], [edges[30]] * 3, edges[30:]))  # empty windows too
+    with DsecH5Slicer(path, block=block) as slicer:
+        assert (slicer.t0_us, slicer.t1_us, slicer.width, slicer.height) == (
+            whole.t0_us, whole.t1_us, 64, 48)
+        prev = slicer.t0_us
+        for t in edges.tolist():
+            a, b = slice_by_time(whole, prev, t), slicer.slice(prev, t)
+            assert (a.t0_us, a.t1_us) == (b.t0_us, b.t1_us)
+            np.testing.assert_array_equal(a.events, b.events)
+            prev = max(prev, t)
+        with pytest.raises(ValueError, match="goes back"):
+            slicer.slice(packet.t0_us, packet.t0_us + 1)
+
+
+def test_dsec_slicer_checks_blocks_and_needs_a_sensor_size(tmp_path: Path) -> None:
+    import h5py
+
+    path = tmp_path / "ev.h5"
+    write_dsec_h5(path, random_packet(9, 100, 16, 16))
+    with h5py.File(path, "a") as f:
+        f["events/t"][70] = int(f["events/t"][69]) - 1
+    with DsecH5Slicer(path, block=32) as slicer:
+        slicer.slice(slicer.t0_us, int(slicer.t0_us) + 1)
+        with pytest.raises(FileFormatError, match="backwards") as err:
+            slicer.slice(slicer.t0_us, slicer.t1_us)
+    assert (err.value.offset, err.value.unit) == (70, "event")
+    with h5py.File(path, "a") as f:
+        for g in (f, f["events"]):
+            del g.attrs["width"], g.attrs["height"]
+    with pytest.raises(ValueError, match="no sensor size"):
+        DsecH5Slicer(path)
 
 
 def test_npz_unsorted_is_sorted_stably_and_bad_values_raise(tmp_path: Path) -> None:

@@ -289,3 +289,20 @@ def test_min_window_floor_widens_the_search_for_small_targets() -> None:
     assert (x0 + ww / 2, y0 + wh / 2) == (63.0, 63.0)
     res = tracker.update(obs[1])
     assert res.box is not None and res.box.w == pytest.approx(6.0, rel=0.1)  # the box keeps its size
+
+
+def test_bias_free_net_gives_no_features_without_input() -> None:
+    """``NetConfig(bias=False)``: an empty voxel crop gives exactly zero event features, and the
+    random init equals the biased net's (its biases start at zero)."""
+    from perception.tracking.fusion_net import NetConfig
+    from perception.tracking.weights import dumps_weights, loads_weights
+
+    free, biased = FusionNet(NetConfig(bias=False), seed=3), FusionNet(NetConfig(), seed=3)
+    assert not any(name.endswith(".bias") for name, _ in free.named_parameters())
+    frames = torch.rand(2, 1, 64, 64) - 0.5
+    voxels = torch.randn(2, 5, 64, 64)
+    with torch.no_grad():
+        assert float(free(frames, torch.zeros_like(voxels)).events.abs().max()) == 0.0  # type: ignore[union-attr]
+        a, b = free(frames, voxels), biased(frames, voxels)
+    assert torch.equal(a.frames, b.frames) and torch.equal(a.events, b.events)  # type: ignore[arg-type]
+    assert loads_weights(dumps_weights(free, {})).net.config.bias is False

@@ -99,6 +99,22 @@ def test_training_loop_is_deterministic(tiny_bank: TripletBank) -> None:
         assert torch.equal(a, b), ka
 
 
+def test_events_only_training_keeps_the_frame_branch_at_its_init(tiny_bank: TripletBank) -> None:
+    from perception.tracking.fusion_net import FusionNet, NetConfig
+
+    torch.set_num_threads(1)
+    cfg = TrainConfig(crop_px=32, batch_size=4, steps=3, seed=5, train_branches="events")
+    net, _, _ = train_on_bank(tiny_bank, cfg)
+    init = FusionNet(NetConfig(num_bins=cfg.num_bins), seed=cfg.seed).state_dict()
+    frozen = ("enc_f.", "feat_f.", "dec.")
+    changed = {k for k, v in net.state_dict().items() if not torch.equal(v, init[k])}
+    assert changed, "the event branch did not train"
+    assert all(k.startswith(("enc_e.", "feat_e.")) for k in changed), sorted(changed)
+    assert not any(k.startswith(frozen) for k in changed)
+    with pytest.raises(ValueError, match="train_branches"):
+        TrainConfig(train_branches="frames")  # type: ignore[arg-type]
+
+
 def test_weights_round_trip_bit_exact(tmp_path: Path) -> None:
     net = FusionNet(NetConfig(channels=8, enc_channels=16), seed=7)
     data = dumps_weights(net, PROV)

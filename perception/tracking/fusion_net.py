@@ -52,6 +52,11 @@ class NetConfig:
     """Encoder output channels (published: 64)."""
     first_stride: int = 2
     """Stride of every branch's first conv (published: 1)."""
+    bias: bool = True
+    """Conv biases. ``False`` keeps "no input, no feature" true after training: a voxel crop with no
+    events (or a flat frame) cannot light up a fixed pattern from the biases and the zero padding,
+    which is a zero-loss answer to the UDT consistency loss that says "the target is at the centre"
+    for every crop. The random init has zero biases, so both settings give the same random net."""
     lrn_size: int = 5
     lrn_alpha: float = 1e-4
     lrn_beta: float = 0.75
@@ -109,8 +114,8 @@ class _Encoder(nn.Module):
 
     def __init__(self, c_in: int, cfg: NetConfig) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(c_in, cfg.channels, 3, stride=cfg.first_stride, padding=1)
-        self.conv2 = nn.Conv2d(cfg.channels, cfg.enc_channels, 3, padding=1)
+        self.conv1 = nn.Conv2d(c_in, cfg.channels, 3, stride=cfg.first_stride, padding=1, bias=cfg.bias)
+        self.conv2 = nn.Conv2d(cfg.channels, cfg.enc_channels, 3, padding=1, bias=cfg.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return _max_pool2(self.conv2(F.relu(self.conv1(x))))
@@ -121,8 +126,8 @@ class _Decoder(nn.Module):
 
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
-        self.up1 = nn.ConvTranspose2d(cfg.enc_channels, cfg.channels, 2, stride=1)
-        self.up2 = nn.ConvTranspose2d(cfg.channels, cfg.channels, 2, stride=2, padding=1)
+        self.up1 = nn.ConvTranspose2d(cfg.enc_channels, cfg.channels, 2, stride=1, bias=cfg.bias)
+        self.up2 = nn.ConvTranspose2d(cfg.channels, cfg.channels, 2, stride=2, padding=1, bias=cfg.bias)
         self.lrn = FastLRN(cfg.channels, cfg.lrn_size, cfg.lrn_alpha, cfg.lrn_beta, cfg.lrn_k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -135,8 +140,8 @@ class _DCFNetFeature(nn.Module):
 
     def __init__(self, c_in: int, cfg: NetConfig) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(c_in, cfg.channels, 3, stride=cfg.first_stride, padding=1)
-        self.conv2 = nn.Conv2d(cfg.channels, cfg.channels, 3, padding=1)
+        self.conv1 = nn.Conv2d(c_in, cfg.channels, 3, stride=cfg.first_stride, padding=1, bias=cfg.bias)
+        self.conv2 = nn.Conv2d(cfg.channels, cfg.channels, 3, padding=1, bias=cfg.bias)
         self.lrn = FastLRN(cfg.channels, cfg.lrn_size, cfg.lrn_alpha, cfg.lrn_beta, cfg.lrn_k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

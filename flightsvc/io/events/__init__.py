@@ -4,7 +4,8 @@
 and returns a canonical, sorted :class:`~perception.events.EventPacket`. Formats
 (:data:`EVENT_FORMATS`):
 
-* ``dsec_h5`` ``.h5``/``.hdf5``: DSEC layout (read, :func:`write_dsec_h5`, :class:`DsecH5Writer`);
+* ``dsec_h5`` ``.h5``/``.hdf5``: DSEC layout (read, :func:`write_dsec_h5`, :class:`DsecH5Writer`;
+  :class:`DsecH5Slicer` reads time windows forward without loading the file);
 * ``npz`` ``.npz``: arrays ``t,x,y,p`` (read, :func:`write_npz`);
 * ``rpg_txt`` ``.txt``: RPG ``events.txt`` (read, :func:`write_rpg_txt`);
 * ``aedat4`` ``.aedat4``: iniVation AEDAT 4.0 (read);
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from flightsvc.errors import FileFormatError
 from flightsvc.io.events._aedat4 import AEDAT4_MAGIC, read_aedat4
-from flightsvc.io.events._dsec import DsecH5Writer, read_dsec_h5, write_dsec_h5
+from flightsvc.io.events._dsec import DsecH5Slicer, DsecH5Writer, read_dsec_h5, write_dsec_h5
 from flightsvc.io.events._evt2 import read_evt2
 from flightsvc.io.events._evt3 import read_evt3
 from flightsvc.io.events._npz import read_npz, write_npz
@@ -32,6 +33,7 @@ from perception.events import EventPacket
 
 __all__ = [
     "EVENT_FORMATS",
+    "DsecH5Slicer",
     "DsecH5Writer",
     "detect_format",
     "read_events",

@@ -12,6 +12,8 @@ packet window) so that a round trip keeps the window.
 
 :class:`DsecH5Writer` appends to chunked, resizable datasets; after :meth:`DsecH5Writer.flush`
 the file on disk is a complete, readable HDF5 file even if the process dies before ``close``.
+:class:`DsecH5Slicer` reads time windows forward in blocks instead of loading the file (a replay
+of a long recording: a 640x480 flight has millions of events a second).
 A truncated HDF5 file is detected by HDF5 itself (its superblock records the end-of-file
 address): :class:`~flightsvc.errors.FileFormatError` at the byte where the file ends.
 """
@@ -28,10 +30,10 @@ import numpy as np
 import numpy.typing as npt
 
 from flightsvc.errors import FileFormatError
-from flightsvc.io.events._common import Columns, build_packet, polarity_to_bool
-from perception.events import EVENT_DTYPE, EventPacket
+from flightsvc.io.events._common import Columns, build_packet, first_true, polarity_to_bool
+from perception.events import EVENT_DTYPE, EventPacket, make_events
 
-__all__ = ["DsecH5Writer", "read_dsec_h5", "write_dsec_h5"]
+__all__ = ["DsecH5Slicer", "DsecH5Writer", "read_dsec_h5", "write_dsec_h5"]
 
 _COLUMNS = {"t": np.int64, "x": np.uint16, "y": np.uint16, "p": np.uint8}
 _SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -107,6 +109,150 @@ def read_dsec_h5(path: Path) -> EventPacket:
         where=where, unit="event")
     return build_packet(path, decoded, width=width, height=height, ordered=True,
                         t0_us=t0, t1_us=t1)
+
+
+class DsecH5Slicer:
+    """Time windows of a DSEC-layout file, read forward ``block`` events at a time.
+
+    :meth:`slice` gives what ``slice_by_time(read_dsec_h5(path), t0_us, t1_us)`` gives (same
+    events, same window: clipped to the file's, :attr:`t0_us` / :attr:`t1_us`) for windows whose
+    starts and ends do not go back in time, holding only the events of one block and one window
+    in memory. Each block gets the reader's checks (time order, also across blocks; polarity;
+    coordinates inside the declared sensor) and a violation raises
+    :class:`~flightsvc.errors.FileFormatError` at its event index. The file must declare its
+    sensor size (attrs ``width``/``height``, as :class:`DsecH5Writer` writes): without it
+    :class:`ValueError` (read it whole with :func:`read_dsec_h5`). Not thread-safe; close it
+    (or use it as a context manager) to close the file.
+    """
+
+    def __init__(self, path: str | Path, *, block: int = 1 << 16) -> None:
+        if block < 1:
+            raise ValueError(f"block must be >= 1, got {block}")
+        self.path = Path(path)
+        self._block = block
+        try:
+            self._file: Any = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise _open_error(self.path, exc) from None
+        try:
+            self._open()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _open(self) -> None:
+        path, f = self.path, self._file
+        if "events" not in f or not isinstance(f["events"], h5py.Group):
+            raise FileFormatError(path, "no 'events' group")
+        grp = f["events"]
+        missing = [k for k in _COLUMNS if k not in grp]
+        if missing:
+            raise FileFormatError(path, f"'events' lacks datasets {missing}")
+        self._cols = {k: grp[k] for k in _COLUMNS}
+        shapes = {k: v.shape for k, v in self._cols.items()}
+        if any(len(v) != 1 for v in shapes.values()) or len(set(shapes.values())) != 1:
+            raise FileFormatError(path, f"events datasets differ in shape: {shapes}")
+        for k, v in self._cols.items():
+            if not np.issubdtype(v.dtype, np.integer):
+                raise FileFormatError(path, f"events/{k} has non-integer dtype {v.dtype}")
+        try:
+            groups = (grp, f)
+            width, height = _attr_int(groups, "width"), _attr_int(groups, "height")
+            t0, t1 = _attr_int(groups, "t0_us"), _attr_int(groups, "t1_us")
+            self._t_off = _t_offset(f)
+            self.n_events = int(self._cols["t"].shape[0])
+            first = int(self._cols["t"][0]) + self._t_off if self.n_events else None
+            last = int(self._cols["t"][-1]) + self._t_off if self.n_events else None
+        except (OSError, KeyError, ValueError) as exc:
+            raise FileFormatError(path, f"unreadable HDF5 content ({exc})") from None
+        if width is None or height is None:
+            raise ValueError(f"{path} declares no sensor size; read it with read_dsec_h5")
+        if width <= 0 or height <= 0:
+            raise FileFormatError(path, f"sensor size {width}x{height} is not positive")
+        self.width, self.height = width, height
+        if t0 is not None and t1 is not None:
+            if t1 < t0:
+                raise FileFormatError(path, f"declared window [{t0}, {t1}) is reversed")
+            if first is not None and last is not None and (first < t0 or last >= t1):
+                raise FileFormatError(path, f"events lie outside the declared window [{t0}, {t1})")
+        else:
+            t0 = first if first is not None else 0
+            t1 = last + 1 if last is not None else t0
+        self.t0_us: int = t0
+        self.t1_us: int = t1
+        self._pos = 0  # next file index to read into the buffer
+        self._buf = np.empty(0, dtype=EVENT_DTYPE)
+        self._last_t: int | None = None
+        self._window = (t0, t0)
+
+    def _read_block(self) -> bool:
+        """Append the next block to the buffer (checked); ``False`` at the end of the file."""
+        n0 = self._pos
+        n1 = min(self.n_events, n0 + self._block)
+        if n1 <= n0:
+            return False
+        path = self.path
+        try:
+            raw = {k: np.asarray(ds[n0:n1]) for k, ds in self._cols.items()}
+        except (OSError, ValueError) as exc:
+            raise FileFormatError(path, f"unreadable events ({exc})", n0, "event") from None
+        where = np.arange(n0, n1, dtype=np.int64)
+        t = raw["t"].astype(np.int64) + self._t_off
+        back = np.diff(t) < 0
+        if self._last_t is not None and int(t[0]) < self._last_t:
+            back = np.concatenate(([True], back))
+            prev = np.concatenate(([self._last_t], t))
+        else:
+            back = np.concatenate(([False], back))
+            prev = np.concatenate((t[:1], t))
+        k = first_true(back)
+        if k is not None:
+            raise FileFormatError(
+                path, f"time goes backwards ({int(prev[k])} -> {int(t[k])} µs)", int(where[k]),
+                "event")
+        x, y = raw["x"].astype(np.int64), raw["y"].astype(np.int64)
+        bad = first_true((x < 0) | (y < 0) | (x >= self.width) | (y >= self.height))
+        if bad is not None:
+            raise FileFormatError(
+                path, f"event ({int(x[bad])}, {int(y[bad])}) outside the {self.width}x"
+                f"{self.height} sensor", int(where[bad]), "event")
+        p = polarity_to_bool(path, raw["p"], where, "event")
+        block = make_events(t, x, y, p)
+        self._buf = np.concatenate((self._buf, block)) if self._buf.size else block
+        self._pos, self._last_t = n1, int(t[-1])
+        return True
+
+    def slice(self, t0_us: int, t1_us: int) -> EventPacket:
+        """Events with ``t0_us <= t < t1_us`` (the window clipped to the file's); windows must not
+        start or end before the previous one did (:class:`ValueError`)."""
+        lo = max(t0_us, self.t0_us)
+        hi = max(lo, min(t1_us, self.t1_us))
+        if lo < self._window[0] or hi < self._window[1]:
+            raise ValueError(f"window [{t0_us}, {t1_us}) goes back before the previous "
+                             f"[{self._window[0]}, {self._window[1]})")
+        self._window = (lo, hi)
+        # drop what lies before the window (reading on while all of the buffer does), then read
+        # until the buffer reaches past its end or the file ends
+        while True:
+            self._buf = self._buf[int(np.searchsorted(self._buf["t"], lo, side="left")):]
+            if self._buf.size or not self._read_block():
+                break
+        while (not self._buf.size or int(self._buf["t"][-1]) < hi) and self._read_block():
+            pass
+        i1 = int(np.searchsorted(self._buf["t"], hi, side="left"))
+        events = self._buf[:i1].copy()
+        self._buf = self._buf[i1:]
+        return EventPacket(events, self.width, self.height, lo, hi)
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> DsecH5Slicer:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
 
 
 def _ms_to_idx(t_rel: npt.NDArray[np.int64], base_index: int, first_ms: int) -> npt.NDArray[np.int64]:

@@ -84,8 +84,15 @@ _WRITER = textwrap.dedent("""
     from flightsvc.drivers import encode_tlog_record
     from perception.events import EventPacket, make_events
     from perception.types import Frame, Modality
-    rec = Recorder(sys.argv[1], width=64, height=48, modality="gray", fps=100.0,
-                   event_sensor=(64, 48), events_flush_interval_ms=5.0)
+    written = 0
+
+    class Reporting(Recorder):
+        def flush(self):
+            super().flush()
+            print("flushed", written, flush=True)  # events durable so far
+
+    rec = Reporting(sys.argv[1], width=64, height=48, modality="gray", fps=100.0,
+                    event_sensor=(64, 48), events_flush_interval_ms=5.0)
     rec.open()
     rng = np.random.default_rng(0)
     hb = bytes([0xFE, 3, 0, 1, 1, 0]) + b"abc" + b"cc"
@@ -95,6 +102,7 @@ _WRITER = textwrap.dedent("""
         n = 2000
         ev = make_events(np.sort(rng.integers(t0, t1, n)), rng.integers(0, 64, n),
                          rng.integers(0, 48, n), rng.choice([-1, 1], n))
+        written += n
         rec.write_events(EventPacket(ev, 64, 48, t0, t1))
         rec.write_frame(Frame(t1, rng.integers(0, 255, (48, 64), dtype=np.uint8), Modality.GRAY))
         rec.write_mavlink(t1, hb)
@@ -112,11 +120,16 @@ def test_kill_9_leaves_a_readable_recording(tmp_path: Path, attempt: int) -> Non
                           text=True) as proc:
         try:
             assert proc.stdout is not None
-            assert proc.stdout.readline().strip() == "ready"
+            lines = []
+            while (line := proc.stdout.readline().strip()) != "ready":
+                assert line, "the writer ended before it was ready"
+                lines.append(line)
             os.kill(proc.pid, signal.SIGKILL)  # mid-stream: it is writing the next frames
+            lines += proc.stdout.read().split("\n")
         finally:
             proc.kill()
             proc.wait(timeout=10)
+    flushed = [int(line.split()[1]) for line in lines if line.startswith("flushed")]
     assert proc.returncode == -signal.SIGKILL
     seq = open_sequence(d)
     assert len(seq) >= 21
@@ -124,7 +137,9 @@ def test_kill_9_leaves_a_readable_recording(tmp_path: Path, attempt: int) -> Non
     n_read = sum(1 for _ in seq.frames())
     assert n_read == len(seq)
     events = seq.events()
-    assert events is not None and len(events) >= 2000 * 10  # up to the last flush
+    # everything up to the last flush the writer reported before it died, nothing half-written
+    assert events is not None and flushed and len(events) >= flushed[-1]
+    assert len(events) % 2000 == 0
     assert np.all(np.diff(events.events["t"]) >= 0)
     assert len(list(read_tlog(d / "telemetry.tlog"))) >= 21
     assert repair_recording(d) == len(seq)

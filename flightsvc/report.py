@@ -156,7 +156,7 @@ def write_plots(result: ClosedLoopResult, out_dir: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.hist(s["process_ms"][s["t_s"] >= 0], bins=40)
     ax.set(xlabel="frame → status/gimbal command latency (ms)", ylabel="frames",
-           title="Per-frame processing latency from the track command on (track + publish)")
+           title="Frame processing latency after the track command")
     ax.grid(alpha=0.3)
     paths.append(out_dir / "latency_hist.png")
     fig.tight_layout()

@@ -159,9 +159,14 @@ class _Stream:
 
 
 def _fusion_factory(cfg: BenchConfig, mode: TrackerMode) -> Callable[[], Tracker]:
+    """The registry's configuration of each mode (``combined`` = ``fusion``: response-level fusion)
+    with the shipped trained net."""
+    from flightsvc.trackers import shipped_net
+
     fusion = FusionConfig(mode=mode, crop_px=cfg.crop_px, scale_schedule=cfg.scale_schedule,
-                          scale_interval=cfg.scale_interval)
-    return lambda: FusionTracker(fusion)
+                          scale_interval=cfg.scale_interval,
+                          fusion="responses" if mode == "combined" else "features")
+    return lambda: FusionTracker(fusion, net=shipped_net())
 
 
 def _opencv_factory(kind: str) -> Callable[[], Tracker]:

@@ -269,24 +269,21 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
 
     from flightsvc.train import TrainConfig, train_tracker
 
-    cfg = TrainConfig()
+    cfg = dataclasses.replace(
+        TrainConfig(), feature_window=args.feature_window, search_centre=args.search_centre,
+        train_branches=args.train_branches, bias=args.bias)
     if args.crop is not None:
         cfg = dataclasses.replace(cfg, crop_px=args.crop)
     if args.max_sequences is not None:
         cfg = dataclasses.replace(cfg, max_sequences=args.max_sequences)
-    if args.feature_window:
-        cfg = dataclasses.replace(cfg, feature_window=True)
-    cfg = dataclasses.replace(cfg, search_centre=args.search_centre, train_branches=args.train_branches,
-                              bias=not args.no_bias)
     out = Path(args.out)
     command = (f"flightsvc train tracker --steps {args.steps} --seed {args.seed} "
                f"--minutes {args.minutes:g} --out {args.out}"
                + (f" --crop {args.crop}" if args.crop is not None else "")
                + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
-               + (" --feature-window" if args.feature_window else "")
-               + (f" --search-centre {args.search_centre}" if args.search_centre != "own" else "")
-               + (f" --train-branches {args.train_branches}" if args.train_branches != "all" else "")
-               + (" --no-bias" if args.no_bias else ""))
+               + (" --feature-window" if args.feature_window else " --no-feature-window")
+               + f" --search-centre {args.search_centre} --train-branches {args.train_branches}"
+               + (" --bias" if args.bias else " --no-bias"))
     t0 = time.perf_counter()
     result = train_tracker(out, minutes=args.minutes, steps=args.steps, seed=args.seed, config=cfg,
                            command=command, show_progress=not args.quiet,
@@ -581,6 +578,18 @@ def _add_run_options(run: argparse.ArgumentParser) -> None:
     run.add_argument("--duration", type=float, help="stop after this many seconds")
 
 
+def _train_defaults() -> Any:
+    from flightsvc.train import TrainConfig
+
+    return TrainConfig()
+
+
+def _shipped_weights_name() -> str:
+    from flightsvc.trackers import SHIPPED_WEIGHTS
+
+    return SHIPPED_WEIGHTS
+
+
 def _tracker_spec(text: str) -> str:
     """argparse type: a tracker name or ``NAME:key=value,...`` (checked, returned unchanged)."""
     try:
@@ -715,24 +724,29 @@ def _build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train models")
     train_sub = train.add_subparsers(dest="train_command", required=True, metavar="MODEL")
     t_trk = train_sub.add_parser("tracker", help="UDT training of the fusion net on hdr-train (one thread)")
+    defaults = _train_defaults()
     t_trk.add_argument("--minutes", type=float, default=60.0, help="hard time cap (default 60)")
-    t_trk.add_argument("--steps", type=int, default=2000, help="SGD steps (default 2000)")
+    t_trk.add_argument("--steps", type=int, default=defaults.steps,
+                       help=f"SGD steps (default {defaults.steps})")
     t_trk.add_argument("--seed", type=int, default=0)
-    t_trk.add_argument("--out", default="perception/tracking/weights/fusion_v1.npz",
-                       help="weights file to write")
+    t_trk.add_argument("--out", default=f"perception/tracking/weights/{_shipped_weights_name()}",
+                       help="weights file to write (default: the shipped file)")
     t_trk.add_argument("--crop", type=int, help="training crop in px (default 64, the tracker's)")
     t_trk.add_argument("--max-sequences", dest="max_sequences", type=int,
                        help="only the first N hdr-train sequences (smoke runs)")
-    t_trk.add_argument("--feature-window", dest="feature_window", action="store_true",
-                       help="cosine-window the features in training as in tracking")
-    t_trk.add_argument("--search-centre", dest="search_centre", choices=["own", "template"], default="own",
-                       help="centre search crops on each frame's box (own, default) or where the "
-                            "template was (template, as UDT)")
+    t_trk.add_argument("--feature-window", dest="feature_window", action=argparse.BooleanOptionalAction,
+                       default=defaults.feature_window,
+                       help="cosine-window the features in training as in tracking (default on)")
+    t_trk.add_argument("--search-centre", dest="search_centre", choices=["own", "template"],
+                       default=defaults.search_centre,
+                       help="centre search crops where the template was (template, as UDT; default) "
+                            "or on each frame's own box (own)")
     t_trk.add_argument("--train-branches", dest="train_branches", choices=["all", "events"],
-                       default="all", help="train every branch (default) or only the event branch, "
-                                           "keeping the frame branch and decoder at the random init")
-    t_trk.add_argument("--no-bias", dest="no_bias", action="store_true",
-                       help="conv layers without biases (no events in, no features out)")
+                       default=defaults.train_branches,
+                       help="train only the event branch, keeping the frame branch and decoder at the "
+                            "random init (events, default), or every branch (all)")
+    t_trk.add_argument("--bias", dest="bias", action=argparse.BooleanOptionalAction, default=defaults.bias,
+                       help="conv biases (default off: no events in, no features out)")
     t_trk.add_argument("--bank-cache", dest="bank_cache",
                        help="npz cache of the rendered crop bank (reused when the settings match)")
     t_trk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

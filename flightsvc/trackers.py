@@ -1,7 +1,8 @@
 """Tracker registry: names used on the command line → constructors behind the Tracker contract.
 
-The fusion entries (``fusion`` = ``combined``, ``fusion-star`` = ``combined*``, ``frames``,
-``events``) track with the shipped trained weights (``perception/tracking/weights/fusion_v1.npz``,
+The fusion entries (``fusion`` = ``combined`` with response-level fusion, ``fusion-star`` =
+``combined*`` (eq. 18, feature fusion), ``frames``, ``events``) track with the shipped trained
+weights (``perception/tracking/weights/fusion_v2.npz``,
 read here — the ``flightsvc`` side does the file I/O, :mod:`perception.tracking.weights` only
 parses bytes). If that file is missing they fall back to the random init with a warning; a
 present but corrupt file is an error. The ``*-random`` entries are the same net with its seeded
@@ -25,7 +26,7 @@ __all__ = ["SHIPPED_WEIGHTS", "TRACKERS", "make_tracker", "parse_tracker_spec", 
 
 log = logging.getLogger("flightsvc.trackers")
 
-SHIPPED_WEIGHTS = "fusion_v1.npz"
+SHIPPED_WEIGHTS = "fusion_v2.npz"
 """File name of the trained weights inside the ``perception.tracking`` package's ``weights/`` dir."""
 
 
@@ -55,10 +56,11 @@ def _opencv(kind: str) -> Callable[[], Tracker]:
     return build
 
 
-def _fusion(mode: str, *, trained: bool) -> Callable[..., Tracker]:
+def _fusion(mode: str, *, trained: bool, **preset: object) -> Callable[..., Tracker]:
     def build(**options: object) -> Tracker:
         from perception.tracking.fusion import FusionConfig, FusionTracker
 
+        options = {**preset, **options}
         net = shipped_net() if trained else None
         return FusionTracker(FusionConfig(mode=mode, **options), net=net)  # type: ignore[arg-type]
 
@@ -68,11 +70,11 @@ def _fusion(mode: str, *, trained: bool) -> Callable[..., Tracker]:
 TRACKERS: dict[str, Callable[..., Tracker]] = {
     "csrt": _opencv("csrt"),
     "kcf": _opencv("kcf"),
-    "fusion": _fusion("combined", trained=True),
+    "fusion": _fusion("combined", trained=True, fusion="responses"),
     "fusion-star": _fusion("combined*", trained=True),
     "frames": _fusion("frames", trained=True),
     "events": _fusion("events", trained=True),
-    "fusion-random": _fusion("combined", trained=False),
+    "fusion-random": _fusion("combined", trained=False, fusion="responses"),
     "fusion-star-random": _fusion("combined*", trained=False),
     "frames-random": _fusion("frames", trained=False),
     "events-random": _fusion("events", trained=False),

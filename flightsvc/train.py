@@ -38,12 +38,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from perception.tracking.weights import LoadedWeights, WeightsError, dumps_weights, loads_weights
+if TYPE_CHECKING:  # torch is imported by the functions that need it, not by TrainConfig's users
+    from perception.tracking.weights import LoadedWeights
 
 __all__ = [
     "TrainConfig",
@@ -76,16 +77,16 @@ class TrainConfig:
     scale_jitter: float = 0.1
     search_shift: float = 0.1
     search_scale_jitter: float = 0.05
-    search_centre: Literal["own", "template"] = "own"
+    search_centre: Literal["own", "template"] = "template"
     """Centre of the search crops: each frame's own GT box, or the template's (module docstring)."""
-    bias: bool = True
+    bias: bool = False
     """Conv biases in the trained net (:attr:`perception.tracking.fusion_net.NetConfig.bias`)."""
-    train_branches: Literal["all", "events"] = "all"
+    train_branches: Literal["all", "events"] = "events"
     """``events``: keep the frame encoder, frame skip and the shared decoder at their seeded random
     init and train only the event encoder and event skip (the random frame features measured
     better than trained ones, docs/TRACKER.md)."""
     batch_size: int = 32
-    steps: int = 2000
+    steps: int = 1000
     lr_start: float = 1e-2
     lr_end: float = 1e-4
     log_every: int = 50
@@ -93,7 +94,7 @@ class TrainConfig:
     minutes: float = 60.0
     max_sequences: int | None = None
     """Use only the first N training sequences (smoke runs)."""
-    feature_window: bool = False
+    feature_window: bool = True
     """Multiply the features by the tracker's cosine window in training too (UDT trains without it).
     With zero-padded convs, unwindowed features can satisfy the consistency loss with
     crop-position patterns near the border that the tracker's window then removes."""
@@ -407,6 +408,8 @@ def train_tracker(
         "loss_curve": _loss_summary(losses, every),
         **facts,
     }
+    from perception.tracking.weights import dumps_weights
+
     data = dumps_weights(net, prov)
     if out_path is not None:
         write_weights_bytes(out_path, data)
@@ -423,11 +426,15 @@ def write_weights_bytes(path: Path, data: bytes) -> None:
 
 def write_weights(path: Path, net: Any, provenance: dict[str, Any]) -> None:
     """Serialise ``net`` with ``provenance`` to ``path`` (``perception.tracking.weights.dumps_weights``)."""
+    from perception.tracking.weights import dumps_weights
+
     write_weights_bytes(path, dumps_weights(net, provenance))
 
 
 def read_weights(path: Path) -> LoadedWeights:
     """Read a weights file (the file I/O side; ``perception.tracking.weights.loads_weights`` parses)."""
+    from perception.tracking.weights import WeightsError, loads_weights
+
     try:
         data = path.read_bytes()
     except OSError as exc:

@@ -187,12 +187,13 @@ def test_shipped_weights_load_with_provenance() -> None:
     for key in ("command", "seed", "data_suite", "git_commit", "date_utc", "steps_done", "loss_curve"):
         assert key in loaded.provenance, key
     assert loaded.provenance["data_suite"] == "hdr-train"
-    trained = make_tracker("fusion")
-    random = make_tracker("fusion-random")
-    w_t = trained.net.feat_f.conv1.weight  # type: ignore[attr-defined]
-    w_r = random.net.feat_f.conv1.weight  # type: ignore[attr-defined]
-    assert not torch.equal(w_t, w_r)
-    assert torch.equal(w_t, loaded.net.feat_f.conv1.weight)
+    trained = make_tracker("fusion").net  # type: ignore[attr-defined]
+    random = make_tracker("fusion-random").net  # type: ignore[attr-defined]
+    assert torch.equal(trained.feat_e.conv1.weight, loaded.net.feat_e.conv1.weight)
+    assert not torch.equal(trained.feat_e.conv1.weight, random.feat_e.conv1.weight)
+    # the shipped recipe trains the event branch only: the frame branch is the seeded init
+    assert loaded.provenance["config"]["train_branches"] == "events"
+    assert torch.equal(trained.feat_f.conv1.weight, random.feat_f.conv1.weight)
 
 
 @pytest.mark.slow

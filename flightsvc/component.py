@@ -71,10 +71,10 @@ from flightsvc.drivers import (
     FrameSource,
     GimbalFollower,
     SourceStalledError,
+    TruthSource,
     camera_model_of,
     event_role,
     observations,
-    truth_of,
 )
 from flightsvc.errors import ConfigError
 from flightsvc.recording import CommandKind, RecordedCommand
@@ -265,6 +265,9 @@ class FlightService:
         self.link_config = link_cfg
         self.source = source
         self.events: EventSource | None = event_role(source)
+        # Optional capabilities, resolved once: runtime Protocol checks are slow on the frame path.
+        self._arrival_source = source if isinstance(source, ArrivalTimedSource) else None
+        self._truth_source = source if isinstance(source, TruthSource) else None
         self._replay = replay
         self._replay_codec = Codec(255, 190)  # decodes recorded telemetry; never sends
         self._tracker_factory = tracker_factory
@@ -533,8 +536,8 @@ class FlightService:
     def _on_frame(self, frame: Frame) -> None:  # noqa: ARG002 - observations() callback
         """A frame was just taken from the source: the ``capture`` latency and the frame's origin."""
         self._taken_ns = time.monotonic_ns()
-        arrival = (self.source.frame_arrival_ns if isinstance(self.source, ArrivalTimedSource)
-                   else None)
+        src = self._arrival_source
+        arrival = src.frame_arrival_ns if src is not None else None
         if arrival is not None and arrival <= self._taken_ns:
             self.stats.observe("capture", (self._taken_ns - arrival) / 1e6)
             self._origin_ns = arrival
@@ -887,7 +890,7 @@ class FlightService:
         now = self._clock()
         tr.last = result
         fix = self._publish(result, now, state_us, t0, origin_ns)
-        truth = truth_of(self.source, obs.t_us)
+        truth = self._truth_source.truth(obs.t_us) if self._truth_source is not None else None
         pitch_yaw = truth.gimbal_pitch_yaw_rad if truth is not None else None
         if pitch_yaw is None:
             g = self.geo_state.gimbal()

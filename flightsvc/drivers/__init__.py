@@ -35,7 +35,6 @@ from flightsvc.drivers.base import (
     camera_model_of,
     event_role,
     observations,
-    truth_of,
 )
 from flightsvc.drivers.registry import (
     BUILTIN_DRIVERS,
@@ -83,5 +82,4 @@ __all__ = [
     "mavlink_frame_length",
     "observations",
     "read_tlog",
-    "truth_of",
 ]

@@ -73,7 +73,6 @@ __all__ = [
     "camera_model_of",
     "event_role",
     "observations",
-    "truth_of",
 ]
 
 DEFAULT_HFOV_DEG = 60.0
@@ -251,10 +250,6 @@ def camera_model_of(source: Source, first: Frame, *, fps: float = 30.0) -> Camer
     if isinstance(source, DescribedSource):
         return source.camera_model(first)
     return CameraModel.from_hfov(first.width, first.height, DEFAULT_HFOV_DEG, fps, first.modality)
-
-
-def truth_of(source: Source, t_us: int) -> FrameTruth | None:
-    return source.truth(t_us) if isinstance(source, TruthSource) else None
 
 
 def event_role(source: Source) -> EventSource | None:

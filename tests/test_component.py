@@ -75,9 +75,17 @@ def test_run_and_mock_autopilot_clis_talk(tmp_path: Path) -> None:
     exe = [sys.executable, "-m", "flightsvc"]
     mock = subprocess.Popen(
         [*exe, "mock-autopilot", "--flavour", "px4", "--link", f"udpin://127.0.0.1:{port}",
-         "--gcs", "--duration", "6"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         "--gcs", "--duration", "8"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        time.sleep(1.0)  # let it bind before the component sends
+        # Start the component only once the mock is listening: its own start-up (imports) can
+        # take longer than any fixed sleep on a loaded machine, and a component that starts
+        # first sends its heartbeats to a closed port (this test was flaky with a 1 s sleep).
+        assert mock.stdout is not None
+        seen = ""
+        while "sim.mock_autopilot" not in seen:  # the runner logs once its socket is bound
+            line = mock.stdout.readline()
+            assert line, f"mock autopilot exited before listening: {seen}"
+            seen += line
         run = subprocess.run(
             [*exe, "run", "--source", "synthetic", "--mavlink", f"udpout://127.0.0.1:{port}",
              "--duration", "3"], capture_output=True, text=True, timeout=60, check=False)

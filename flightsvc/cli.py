@@ -80,7 +80,13 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
     import numpy as np
     from tqdm import tqdm
 
-    from flightsvc.evaluation import SequenceRun, run_tracker, write_plots, write_predictions
+    from flightsvc.evaluation import (
+        SequenceRun,
+        paired_difference,
+        run_tracker,
+        write_plots,
+        write_predictions,
+    )
     from flightsvc.io.sequence import discover_sequences
     from flightsvc.trackers import make_tracker
     from perception.metrics import mean_scores
@@ -106,11 +112,21 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
         mean = _scores_dict(mean_scores(per_tracker[name]))  # type: ignore[arg-type]
         rows.append(("MEAN", name, {**mean, "fps": float(np.mean(fps[name]))}))
     print(_format_table(rows))
+    paired: list[dict[str, object]] = []
+    if len(seqs) > 1:
+        ref = trackers[0]
+        for name in trackers[1:]:
+            d = paired_difference([sc.auc for sc in per_tracker[ref]],  # type: ignore[attr-defined]
+                                  [sc.auc for sc in per_tracker[name]])  # type: ignore[attr-defined]
+            paired.append({"tracker": name, "reference": ref, "metric": "auc", "mean": d.mean,
+                           "se": d.se, "n": d.n, "better": d.better, "worse": d.worse})
+            print(f"AUC {name} - {ref}: {d.mean:+.3f} ± {d.se:.3f} (standard error over {d.n} "
+                  f"sequences; better on {d.better}, worse on {d.worse})")
     if plots_dir is not None:
         label = ", ".join(Path(p).name for p in seq_paths)
         succ, prec = write_plots(runs, plots_dir, title=label if len(label) <= 40 else label[:37] + "...")
         print(f"plots → {succ}, {prec}")
-    return {"rows": [{"sequence": s, "tracker": t, **m} for s, t, m in rows]}
+    return {"rows": [{"sequence": s, "tracker": t, **m} for s, t, m in rows], "paired": paired}
 
 
 def _scores_dict(scores: object) -> dict[str, float]:

@@ -32,7 +32,8 @@ from perception.metrics import (
 from perception.tracking import Tracker
 from perception.types import BoxPx
 
-__all__ = ["SequenceRun", "mean_curves", "run_tracker", "write_plots", "write_predictions"]
+__all__ = ["PairedDifference", "SequenceRun", "mean_curves", "paired_difference", "run_tracker",
+           "write_plots", "write_predictions"]
 
 _EMPTY = np.empty(0)
 
@@ -90,6 +91,35 @@ def run_tracker(
     succ = success_curve(ious(boxes, seq.groundtruth, vis))
     prec = precision_curve(center_errors(boxes, seq.groundtruth, vis))
     return SequenceRun(seq.name, tracker.name, boxes, np.array(times), scores, succ, prec)
+
+
+@dataclass(frozen=True, slots=True)
+class PairedDifference:
+    """Per-sequence score differences ``b - a`` over the same sequences: their mean, the standard
+    error of that mean (sample std / sqrt(n)), and how many sequences went up / down."""
+
+    mean: float
+    se: float
+    n: int
+    better: int
+    worse: int
+
+
+def paired_difference(a: SequenceABC[float], b: SequenceABC[float]) -> PairedDifference:
+    """How much ``b`` beats ``a`` on the same sequences, with its sampling noise.
+
+    A few sequences with 4-8 px targets swing by +-0.3 AUC between nearly identical trackers, so a
+    difference of means is only worth reading next to its standard error. Sequences where either
+    score is NaN are left out; fewer than two pairs give a NaN standard error.
+    """
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"need two equal-length 1-D score lists, got {x.shape} and {y.shape}")
+    d = (y - x)[np.isfinite(x) & np.isfinite(y)]
+    n = int(d.size)
+    mean = float(d.mean()) if n else float("nan")
+    se = float(d.std(ddof=1) / np.sqrt(n)) if n >= 2 else float("nan")
+    return PairedDifference(mean, se, n, int((d > 0).sum()), int((d < 0).sum()))
 
 
 def mean_curves(runs: SequenceABC[SequenceRun]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

@@ -1,7 +1,8 @@
-"""Named suites of scene specs (fixed seeds): ``smoke``, ``hdr-dev`` (eval) and ``hdr-train``.
+"""Named suites of scene specs (fixed seeds): ``smoke``, ``hdr-dev`` (eval), ``hdr-val`` (the
+hdr-dev scenarios at other seeds, for choosing settings) and ``hdr-train``.
 
-``hdr-dev`` and ``hdr-train`` use disjoint seed ranges (1..99 and 1000+), 346x260 (DAVIS346-like)
-at 30 fps, 120 frames (4 s) per sequence.
+``hdr-dev``, ``hdr-val`` and ``hdr-train`` use disjoint seed ranges (1..99, 101..299 and 1000+),
+346x260 (DAVIS346-like) at 30 fps, 120 frames (4 s) per sequence.
 """
 
 from __future__ import annotations
@@ -68,33 +69,45 @@ _DRIFT = EgoMotionSpec(EgoMotionKind.DRIFT)
 _VIB = VibrationSpec(amplitude_rad=0.0008)
 
 
-def _dev() -> list[SceneSpec]:
+def _dev_like(prefix: str, seed0: int) -> list[SceneSpec]:
+    """The 16 hdr-dev scenarios (illumination program x target x modality x motion), seeds
+    ``seed0 + 1 .. seed0 + 16``."""
     e = Split.EVAL
     c, p, q, hb = TargetKind.CAR, TargetKind.PERSON, TargetKind.QUADROTOR, TargetKind.HOT_BLOB
     g, ir = Modality.GRAY, Modality.IR
     return [
-        _spec("dev-01-normal-car", 1, e, "normal", c),
-        _spec("dev-02-lindark-car", 2, e, "lin-dark-up", c, ego_motion=_DRIFT),
-        _spec("dev-03-linbright-person", 3, e, "lin-bright-down", p, altitude_m=20.0),
-        _spec("dev-04-quaddusk-quad", 4, e, "quad-dusk", q, vibration=_VIB),
-        _spec("dev-05-expdawn-car-gray", 5, e, "exp-dawn", c, modality=g, occluders=True),
-        _spec("dev-06-expover-car", 6, e, "exp-overexpose", c, ego_motion=_FWD),
-        _spec("dev-07-contrastfade-person", 7, e, "contrast-fade", p, altitude_m=20.0),
-        _spec("dev-08-contrastboost-quad-gray", 8, e, "contrast-boost", q, modality=g),
-        _spec("dev-09-tunnel-car", 9, e, "tunnel", c, ego_motion=_FWD, auto_exposure=True),
-        _spec("dev-10-shadows-person-gray", 10, e, "shadows", p, modality=g, altitude_m=20.0,
+        _spec(f"{prefix}-01-normal-car", seed0 + 1, e, "normal", c),
+        _spec(f"{prefix}-02-lindark-car", seed0 + 2, e, "lin-dark-up", c, ego_motion=_DRIFT),
+        _spec(f"{prefix}-03-linbright-person", seed0 + 3, e, "lin-bright-down", p, altitude_m=20.0),
+        _spec(f"{prefix}-04-quaddusk-quad", seed0 + 4, e, "quad-dusk", q, vibration=_VIB),
+        _spec(f"{prefix}-05-expdawn-car-gray", seed0 + 5, e, "exp-dawn", c, modality=g, occluders=True),
+        _spec(f"{prefix}-06-expover-car", seed0 + 6, e, "exp-overexpose", c, ego_motion=_FWD),
+        _spec(f"{prefix}-07-contrastfade-person", seed0 + 7, e, "contrast-fade", p, altitude_m=20.0),
+        _spec(f"{prefix}-08-contrastboost-quad-gray", seed0 + 8, e, "contrast-boost", q, modality=g),
+        _spec(f"{prefix}-09-tunnel-car", seed0 + 9, e, "tunnel", c, ego_motion=_FWD, auto_exposure=True),
+        _spec(f"{prefix}-10-shadows-person-gray", seed0 + 10, e, "shadows", p, modality=g, altitude_m=20.0,
               ego_motion=_DRIFT),
-        _spec("dev-11-glare-quad", 11, e, "glare", q, auto_exposure=True, vibration=_VIB),
-        _spec("dev-12-flicker-car", 12, e, "flicker", c,
+        _spec(f"{prefix}-11-glare-quad", seed0 + 11, e, "glare", q, auto_exposure=True, vibration=_VIB),
+        _spec(f"{prefix}-12-flicker-car", seed0 + 12, e, "flicker", c,
               trajectory=TrajectorySpec(TrajectoryKind.ELLIPSE)),
-        _spec("dev-13-ir-hotblob", 13, e, "normal", hb, modality=ir, vibration=_VIB,
+        _spec(f"{prefix}-13-ir-hotblob", seed0 + 13, e, "normal", hb, modality=ir, vibration=_VIB,
               altitude_m=25.0),
-        _spec("dev-14-ir-quad-leaves", 14, e, "normal", q, modality=ir, leaves_view=True),
-        _spec("dev-15-leaves-car-occ", 15, e, "lin-dark-up", c, leaves_view=True,
+        _spec(f"{prefix}-14-ir-quad-leaves", seed0 + 14, e, "normal", q, modality=ir, leaves_view=True),
+        _spec(f"{prefix}-15-leaves-car-occ", seed0 + 15, e, "lin-dark-up", c, leaves_view=True,
               occluders=True),
-        _spec("dev-16-ir-car-occ", 16, e, "normal", c, modality=ir, occluders=True,
+        _spec(f"{prefix}-16-ir-car-occ", seed0 + 16, e, "normal", c, modality=ir, occluders=True,
               ego_motion=_DRIFT),
     ]
+
+
+def _dev() -> list[SceneSpec]:
+    return _dev_like("dev", 0)
+
+
+def _val() -> list[SceneSpec]:
+    """Validation: the hdr-dev scenarios at two other seed sets (101-116, 201-216), for choosing
+    tracker settings without looking at hdr-dev, whose 16 sequences report the targets."""
+    return _dev_like("val", 100) + _dev_like("val2", 200)
 
 
 def _train() -> list[SceneSpec]:
@@ -123,6 +136,7 @@ def _train() -> list[SceneSpec]:
 SUITES: dict[str, Callable[[], list[SceneSpec]]] = {
     "smoke": _smoke,
     "hdr-dev": _dev,
+    "hdr-val": _val,
     "hdr-train": _train,
 }
 """Suite name -> factory of its specs (built on demand; nothing is rendered here)."""

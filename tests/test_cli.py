@@ -68,6 +68,13 @@ def test_eval_writes_predictions_and_json(smoke_suite: Path, tmp_path: Path,
     assert len(seq_names) == 2
     for r in rows:
         assert 0.0 <= r["auc"] <= 1.0
+    # kcf against csrt, sequence by sequence, with its standard error
+    (pair,) = json.loads(js.read_text())["paired"]
+    auc = {(r["sequence"], r["tracker"]): r["auc"] for r in rows}
+    diffs = [auc[(s, "kcf")] - auc[(s, "csrt")] for s in sorted(seq_names)]
+    assert (pair["tracker"], pair["reference"], pair["n"]) == ("kcf", "csrt", 2)
+    assert pair["mean"] == pytest.approx(np.mean(diffs))
+    assert f"AUC kcf - csrt: {pair['mean']:+.3f}" in table
     for name in seq_names:
         lines = (tmp_path / "pred" / "csrt" / f"{name}.txt").read_text().splitlines()
         assert len(lines) == len(open_sequence(smoke_suite / name))

@@ -72,3 +72,17 @@ def test_cli_eval_plots_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert {r["tracker"] for r in rows} == {"frames", "frames-random", "kcf"}
     out = capsys.readouterr().out
     assert "frames-random" in out and "plots" in out
+
+
+def test_paired_difference_mean_se_and_counts() -> None:
+    from flightsvc.evaluation import paired_difference
+
+    d = paired_difference([0.5, 0.2, 0.4, float("nan")], [0.6, 0.1, 0.7, 0.9])
+    diffs = np.array([0.1, -0.1, 0.3])
+    assert (d.n, d.better, d.worse) == (3, 2, 1)  # the NaN pair is left out
+    assert d.mean == pytest.approx(diffs.mean())
+    assert d.se == pytest.approx(diffs.std(ddof=1) / np.sqrt(3))
+    one = paired_difference([0.5], [0.7])
+    assert one.mean == pytest.approx(0.2) and np.isnan(one.se)
+    with pytest.raises(ValueError, match="equal-length"):
+        paired_difference([0.1, 0.2], [0.3])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -196,8 +198,9 @@ def test_scale_schedule_is_symmetric() -> None:
         searched.append(tracker._scale_ids(state))
     assert searched[0] == [0, 1] and searched[3] == [1, 2]  # down, then up
     assert all(ids == [1] for k, ids in enumerate(searched) if k % 3)
-    assert tracker._scales[0] * tracker._scales[2] == pytest.approx(1.0)
-    assert tracker._scales[1] == 1.0
+    assert tracker._levels[0][0] * tracker._levels[2][0] == pytest.approx(1.0)
+    assert tracker._levels[1] == (1.0, 1.0)
+    assert all(sx == sy for sx, sy in tracker._levels)
     assert tracker._penalties[0] == tracker._penalties[2] < tracker._penalties[1] == 1.0
 
 
@@ -284,7 +287,7 @@ def test_min_window_floor_widens_the_search_for_small_targets() -> None:
     tracker.initialize(obs[0], BoxPx(60, 60, 6, 6))
     st = tracker._state
     assert st is not None
-    (x0, y0, ww, wh), = tracker._windows(st, [1.0])
+    (x0, y0, ww, wh), = tracker._windows(st, [(1.0, 1.0)])
     assert (ww, wh) == (48.0, 48.0)
     assert (x0 + ww / 2, y0 + wh / 2) == (63.0, 63.0)
     res = tracker.update(obs[1])
@@ -306,3 +309,55 @@ def test_bias_free_net_gives_no_features_without_input() -> None:
         a, b = free(frames, voxels), biased(frames, voxels)
     assert torch.equal(a.frames, b.frames) and torch.equal(a.events, b.events)  # type: ignore[arg-type]
     assert loads_weights(dumps_weights(free, {})).net.config.bias is False
+
+
+def test_high_confidence_update_keeps_the_frame_model_through_an_occlusion() -> None:
+    """``update_ratio`` (response fusion): a step whose frame peak falls well below the frame
+    branch's running mean (half the target painted over with the image's mean grey; the events
+    still see it) does not learn the frame model; without the gate the occluder is blended in."""
+    obs, boxes = _sequence(n=12)
+    b = boxes[10]
+    img = obs[10].frame.image.copy()
+    img[int(b.y):int(b.y + b.h / 2), int(b.x):int(b.x + b.w)] = int(img.mean())
+    occluded = Observation(obs[10].t_us, Frame(obs[10].t_us, img, Modality.GRAY), obs[10].events)
+    changed = {}
+    for ratio in (0.0, 0.7):
+        tracker = FusionTracker(FusionConfig(fusion="responses", update_ratio=ratio))
+        tracker.initialize(obs[0], boxes[0])
+        for o in obs[1:10]:
+            tracker.update(o)
+        st = tracker._state
+        assert st is not None and st.peak_n["frames"] >= 8  # the clean steps learnt
+        before = st.models["frames"].zf.clone()
+        assert tracker.update(occluded).state is TrackState.TRACKING
+        changed[ratio] = not torch.equal(before, st.models["frames"].zf)
+    assert changed == {0.0: True, 0.7: False}
+
+
+def test_aspect_search_follows_a_target_that_changes_shape() -> None:
+    """``aspect_step``: a textured target stretched from 24x24 to 36x16 px (constant area, as a
+    turning car's box) over 90 frames; the aspect levels follow it, the plain pyramid keeps the
+    square box."""
+    rng = np.random.default_rng(4)
+    bg = 0.3 + 0.4 * _texture(rng, H, W, 8)
+    tgt = np.where(rng.random((8, 8)) > 0.5, 0.9, 0.1)
+    obs, boxes = [], []
+    for k in range(90):
+        a = (36 / 16) ** (min(k, 60) / 60)  # width / height, 1 -> 2.25 over 60 frames, then held
+        w, h = round(24 * math.sqrt(a)), round(24 / math.sqrt(a))
+        x, y = round(96 - w / 2), round(72 - h / 2)
+        img = bg.copy()
+        img[y:y + h, x:x + w] = cv2.resize(tgt, (w, h), interpolation=cv2.INTER_NEAREST)
+        t = k * DT_US
+        obs.append(Observation(t, Frame(t, (img * 255).astype(np.uint8), Modality.GRAY), None))
+        boxes.append(BoxPx(x, y, w, h))
+    aspects = {}
+    for step in (1.0, 1.1):
+        tracker = FusionTracker(FusionConfig(mode="frames", aspect_step=step))
+        ious = _run(tracker, obs, boxes)
+        st = tracker._state
+        assert st is not None
+        aspects[step] = (st.w / st.h, ious[-10:].mean())
+    assert aspects[1.0][0] == pytest.approx(1.0, abs=0.05)
+    assert aspects[1.1][0] > 1.4  # the true aspect is 2.25; each direction is tried every 12th update
+    assert aspects[1.1][1] > aspects[1.0][1] + 0.1

@@ -10,7 +10,8 @@ Per step (``update``):
    level, alternating smaller/larger on successive scale steps, so the pyramid stays symmetric
    over time while no update runs more than two crops; ``"full"`` searches all levels at once
    (the DCFNet way, every ``scale_interval``-th update). After a low-confidence step the full
-   pyramid is searched. The searched crops go through the net as one batch.
+   pyramid is searched. The searched crops go through the net as one batch. Optional
+   aspect-ratio levels (``aspect_step``, off by default) join the side levels.
 2. **Crops**: window ``target·(1 + padding)`` per axis centred on the target, warped onto a
    ``crop x crop`` patch by ``cv2.warpAffine`` (frames: bilinear, replicated border; voxels:
    :func:`perception.events.voxel_patch`, the same affine map, zeros outside the sensor). The
@@ -27,7 +28,8 @@ Per step (``update``):
 6. **Model update** (eq. 15, linear interpolation with ``interp``): the best search crop's
    spectrum is re-centred on the new position with the shift theorem and used as the new
    template, so no 4th forward pass is needed (TRACKING.md §5 lever 3). Low-confidence steps do
-   not update the model.
+   not update the model; with response fusion a branch whose peak falls below ``update_ratio``
+   times its running mean does not learn either.
 
 Modes: ``frames`` (frame branch only), ``events`` (event branch only), ``combined`` (eq. 17,
 ``p = 1``) and ``combined*`` (eq. 18, frame skip weighted by ``frame_weight``). The tracker keeps
@@ -119,6 +121,11 @@ class FusionConfig:
     With ``alternate`` and 3 levels each direction is tried every ``2·scale_interval`` updates, so
     the size can follow up to ``(scale_step - 1)/(2·scale_interval)`` ≈ 0.46 %/update (``full``
     every 5: 0.55 %/update) before it lags."""
+    aspect_step: float = 1.0
+    """Aspect-ratio search (1: off): two more search levels, ``(sqrt(a), 1/sqrt(a))`` and
+    ``(1/sqrt(a), sqrt(a))`` times the window at constant area, visited on scale steps after the
+    scale levels (``alternate``) or with them (``full``), with the side levels' penalty. A turning
+    car's box goes from 33x14 to 19x20 px; the plain pyramid keeps the first box's aspect."""
     scale_schedule: Literal["full", "alternate"] = "alternate"
     """``full``: the whole pyramid on each scale step (p99 = a 3-crop step). ``alternate``: the centre
     plus one side level, cycling down/up, so two consecutive scale steps cover the symmetric pyramid
@@ -127,6 +134,14 @@ class FusionConfig:
     """Below this response peak the step is COASTING (no move, no model update)."""
     min_psr: float = 4.0
     """Below this PSR the step is COASTING."""
+    update_ratio: float = 0.7
+    """Response fusion only: high-confidence update per branch (after Wang et al., LMCF, CVPR 2017).
+    A branch's model learns from a step only when that branch's response peak is at least
+    ``update_ratio`` times its mean peak over the steps it learnt from, so an occluder or a
+    fading input does not slowly replace the target's model while the other branch carries the
+    track. 0 disables it. Not applied to a single response (``frames``/``events`` modes,
+    feature fusion): gating the only model there cost AUC on hdr-val. 0.7 (LMCF's ratio for the
+    response maximum): hdr-val fusion 0.386 vs 0.371 without (docs/TRACKER.md, session 3)."""
     fusion: Literal["features", "responses"] = "features"
     """``features``: one DCF on the summed spectra (eq. 17/18). ``responses``: one DCF per branch,
     responses averaged with weights ``max(PSR - 1, 0)`` of each branch's best crop, so a branch
@@ -147,9 +162,11 @@ class FusionConfig:
             raise ValueError(f"interp must be in (0, 1], got {self.interp}")
         if self.fusion not in ("features", "responses"):
             raise ValueError(f"fusion must be 'features' or 'responses', got {self.fusion!r}")
+        if not 0.0 <= self.update_ratio < 1.0:
+            raise ValueError(f"update_ratio must be in [0, 1), got {self.update_ratio}")
         if not self.min_window_px >= 0.0:
             raise ValueError(f"min_window_px must be >= 0, got {self.min_window_px}")
-        if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0:
+        if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0 or self.aspect_step < 1.0:
             raise ValueError(f"bad scale/padding settings in {self}")
 
 
@@ -178,6 +195,17 @@ class _State:
     models: dict[_Branch, _Model] = field(default_factory=dict)
     steps: int = 0
     low_conf: bool = False
+    peak_sum: dict[_Branch, float] = field(default_factory=dict)
+    peak_n: dict[_Branch, int] = field(default_factory=dict)
+
+    def confident(self, branch: _Branch, peak: float, ratio: float) -> bool:
+        """The high-confidence update test (``FusionConfig.update_ratio``) for one branch."""
+        n = self.peak_n.get(branch, 0)
+        return ratio <= 0.0 or n == 0 or peak >= ratio * self.peak_sum[branch] / n
+
+    def remember(self, branch: _Branch, peak: float) -> None:
+        self.peak_sum[branch] = self.peak_sum.get(branch, 0.0) + peak
+        self.peak_n[branch] = self.peak_n.get(branch, 0) + 1
 
 
 def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: int) -> npt.NDArray[np.float32]:
@@ -237,8 +265,13 @@ class FusionTracker:
         self._ones = torch.ones(self._feat, self._feat // 2 + 1, dtype=torch.float64)
         half = cfg.num_scales // 2
         k = np.arange(cfg.num_scales) - half
-        self._scales = [float(s) for s in cfg.scale_step ** k]
+        # Search levels (x factor, y factor): the scale pyramid, then the two aspect levels.
+        self._levels = [(float(s), float(s)) for s in cfg.scale_step ** k]
         self._penalties = [float(p) for p in cfg.scale_penalty ** np.abs(k)]
+        if cfg.aspect_step > 1.0:
+            a = math.sqrt(cfg.aspect_step)
+            self._levels += [(a, 1.0 / a), (1.0 / a, a)]
+            self._penalties += [cfg.scale_penalty] * 2
         self._p = cfg.frame_weight if cfg.mode == "combined*" else 1.0
         self._state: _State | None = None
         self.confidence = Confidence(peak=0.0, psr=0.0)
@@ -272,30 +305,38 @@ class FusionTracker:
             spectra["frames"] = torch.fft.rfft2(feats.frames * self._window)
         if feats.events is not None:
             spectra["events"] = torch.fft.rfft2(feats.events * self._window)
-        if feats.frames is not None and feats.events is not None:
+        # Response fusion keeps no fused model, so it needs no fused spectrum either.
+        if feats.frames is not None and feats.events is not None and self.config.fusion == "features":
             spectra["fused"] = spectra["frames"] + spectra["events"]
         return spectra
 
-    @staticmethod
-    def _branch(available: dict[_Branch, torch.Tensor], models: dict[_Branch, _Model]) -> _Branch | None:
-        """Which model this step uses: fused when both inputs exist, else the branch present."""
+    def _branch(self, available: dict[_Branch, torch.Tensor],
+                models: dict[_Branch, _Model]) -> _Branch | None:
+        """Which model this step uses: fused when both inputs exist (response fusion: when both
+        branch models exist), else the branch present."""
+        both = all(b in available and b in models for b in ("frames", "events"))
+        if self.config.fusion == "responses" and both:
+            return "fused"
         order: tuple[_Branch, ...] = ("fused", "frames", "events")
         for name in order:
             if name in available and name in models:
                 return name
         return None
 
-    def _response(self, spectra: dict[_Branch, torch.Tensor], models: dict[_Branch, _Model],
-                  branch: _Branch) -> tuple[torch.Tensor, frozenset[_Branch]]:
+    def _response(self, spectra: dict[_Branch, torch.Tensor], st: _State,
+                  branch: _Branch) -> tuple[torch.Tensor, frozenset[_Branch], dict[_Branch, float]]:
         """DCF response ``(S, H, W)`` of the step's model (see ``FusionConfig.fusion``) and the
         branches too unsure to learn from this step (response fusion gates each branch's update
-        on its own peak and PSR, so a blacked-out frame cannot overwrite the frame model)."""
+        on its own peak and PSR, so a blacked-out frame cannot overwrite the frame model), with each
+        branch's peak (for the ``update_ratio`` statistics; empty for a single response)."""
+        models = st.models
         if branch != "fused" or self.config.fusion == "features":
             model = models[branch]
-            return dcf_response(spectra[branch], model.zf, model.alphaf, self._feat), frozenset()
+            return dcf_response(spectra[branch], model.zf, model.alphaf, self._feat), frozenset(), {}
         cfg = self.config
         parts: list[tuple[float, torch.Tensor]] = []
         unsure: set[_Branch] = set()
+        peaks: dict[_Branch, float] = {}
         names: tuple[_Branch, ...] = ("frames", "events")
         for b in names:
             if b not in models:
@@ -304,25 +345,28 @@ class FusionTracker:
             top = r[int(r.flatten(1).amax(dim=1).argmax())]
             pk = response_peak(top)
             psr = peak_to_sidelobe(top, pk)
-            if pk.value < cfg.min_peak or psr < cfg.min_psr:
+            peaks[b] = pk.value
+            sure = pk.value >= cfg.min_peak and psr >= cfg.min_psr
+            if not (sure and st.confident(b, pk.value, cfg.update_ratio)):
                 unsure.add(b)
             parts.append((max(pk.value, 0.0) * max(psr - 1.0, 0.0), r))
         total = sum(q for q, _ in parts)
         zero = torch.zeros_like(parts[0][1])
         if total <= 0.0:
-            return sum((r for _, r in parts), zero) / len(parts), frozenset(unsure)
-        return sum((r * (q / total) for q, r in parts), zero), frozenset(unsure)
+            return sum((r for _, r in parts), zero) / len(parts), frozenset(unsure), peaks
+        return sum((r * (q / total) for q, r in parts), zero), frozenset(unsure), peaks
 
     def _scale_ids(self, st: _State) -> list[int]:
         """Which pyramid levels this step searches (the scale schedule, module docstring)."""
         cfg = self.config
         centre = cfg.num_scales // 2
+        n = len(self._levels)
         if st.low_conf or (cfg.scale_schedule == "full" and st.steps % cfg.scale_interval == 0):
-            return list(range(cfg.num_scales))
-        if cfg.scale_schedule == "alternate" and cfg.num_scales > 1 and st.steps % cfg.scale_interval == 0:
-            sides = [i for i in range(cfg.num_scales) if i != centre]
-            # Cycle down, up, (further down, further up, ...) over successive scale steps.
-            order = sorted(sides, key=lambda i: (abs(i - centre), i))
+            return list(range(n))
+        if cfg.scale_schedule == "alternate" and n > 1 and st.steps % cfg.scale_interval == 0:
+            sides = [i for i in range(n) if i != centre]
+            # Cycle down, up, (further down, further up, ...), wider, taller over successive scale steps.
+            order = sorted(sides, key=lambda i: (i >= cfg.num_scales, abs(i - centre), i))
             side = order[(st.steps // cfg.scale_interval) % len(order)]
             return sorted([centre, side])
         return [centre]
@@ -332,12 +376,12 @@ class FusionTracker:
         angle = self._ky * dy + self._kx * dx
         return torch.polar(self._ones, angle).to(torch.complex64)
 
-    def _windows(self, st: _State, scales: list[float]) -> list[Window]:
+    def _windows(self, st: _State, levels: list[tuple[float, float]]) -> list[Window]:
         pad = 1.0 + self.config.padding
         floor = self.config.min_window_px
         out: list[Window] = []
-        for s in scales:
-            ww, wh = max(st.w * pad, floor) * s, max(st.h * pad, floor) * s
+        for sx, sy in levels:
+            ww, wh = max(st.w * pad, floor) * sx, max(st.h * pad, floor) * sy
             out.append((st.cx - ww / 2.0, st.cy - wh / 2.0, ww, wh))
         return out
 
@@ -387,7 +431,7 @@ class FusionTracker:
             max_wh=(min(float(img_w), 5.0 * box.w), min(float(img_h), 5.0 * box.h)),
         )
         with torch.inference_mode():
-            spectra = self._features(image, events, self._windows(st, [1.0]))
+            spectra = self._features(image, events, self._windows(st, [(1.0, 1.0)]))
             self._learn(st, spectra, 0, (0.0, 0.0), 1.0)
         self._state = st
         self.confidence = Confidence(peak=1.0, psr=math.inf)
@@ -402,15 +446,15 @@ class FusionTracker:
         if image is None and events is None:
             return self._coast(obs, st)
         scale_ids = self._scale_ids(st)
-        scales = [self._scales[i] for i in scale_ids]
-        windows = self._windows(st, scales)
+        levels = [self._levels[i] for i in scale_ids]
+        windows = self._windows(st, levels)
         with torch.inference_mode():
             spectra = self._features(image, events, windows)
             branch = self._branch(spectra, st.models)
             if branch is None:  # no model yet for the inputs present (e.g. no events at init)
                 self._learn(st, spectra, scale_ids.index(cfg.num_scales // 2), (0.0, 0.0), 1.0)
                 return self._coast(obs, st)
-            resp, unsure = self._response(spectra, st.models, branch)
+            resp, unsure, peaks = self._response(spectra, st, branch)
             best_vals = resp.flatten(1).amax(dim=1)
             pen = torch.tensor([self._penalties[i] for i in scale_ids], dtype=best_vals.dtype)
             best = int(torch.argmax(best_vals * pen).item())
@@ -429,12 +473,15 @@ class FusionTracker:
             img_w, img_h = _image_size(image, events)
             st.cx = min(max(st.cx, 0.0), float(img_w))
             st.cy = min(max(st.cy, 0.0), float(img_h))
-            st.w = min(max(st.w * scales[best], st.min_wh[0]), st.max_wh[0])
-            st.h = min(max(st.h * scales[best], st.min_wh[1]), st.max_wh[1])
+            st.w = min(max(st.w * levels[best][0], st.min_wh[0]), st.max_wh[0])
+            st.h = min(max(st.h * levels[best][1], st.min_wh[1]), st.max_wh[1])
             # The crop at the chosen scale is the new window, so its features are at the new scale.
             sure = {k: v for k, v in spectra.items() if not unsure or k not in {*unsure, "fused"}}
             if "frames" in sure or "events" in sure:
                 self._learn(st, sure, best, (peak.dy, peak.dx), cfg.interp)
+                for b, value in peaks.items():
+                    if b in sure:
+                        st.remember(b, value)
         return self._result(obs, st, TrackState.TRACKING, peak.value)
 
     def _coast(self, obs: Observation, st: _State) -> TrackResult:

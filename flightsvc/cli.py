@@ -89,11 +89,11 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
     )
     from flightsvc.io.sequence import discover_sequences
     from flightsvc.trackers import make_tracker
-    from perception.metrics import mean_scores
+    from perception.metrics import SequenceScores, mean_scores
 
     seqs = discover_sequences(seq_paths)
     rows: list[tuple[str, str, dict[str, float]]] = []
-    per_tracker: dict[str, list[object]] = {t: [] for t in trackers}
+    per_tracker: dict[str, list[SequenceScores]] = {t: [] for t in trackers}
     fps: dict[str, list[float]] = {t: [] for t in trackers}
     runs: dict[str, list[SequenceRun]] = {t: [] for t in trackers}
     total = sum(len(s) for s in seqs) * len(trackers)
@@ -109,15 +109,14 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
                 fps[name].append(run.fps)
                 runs[name].append(run)
     for name in trackers:
-        mean = _scores_dict(mean_scores(per_tracker[name]))  # type: ignore[arg-type]
+        mean = _scores_dict(mean_scores(per_tracker[name]))
         rows.append(("MEAN", name, {**mean, "fps": float(np.mean(fps[name]))}))
     print(_format_table(rows))
     paired: list[dict[str, object]] = []
     if len(seqs) > 1:
         ref = trackers[0]
         for name in trackers[1:]:
-            d = paired_difference([sc.auc for sc in per_tracker[ref]],  # type: ignore[attr-defined]
-                                  [sc.auc for sc in per_tracker[name]])  # type: ignore[attr-defined]
+            d = paired_difference([sc.auc for sc in per_tracker[ref]], [sc.auc for sc in per_tracker[name]])
             paired.append({"tracker": name, "reference": ref, "metric": "auc", "mean": d.mean,
                            "se": d.se, "n": d.n, "better": d.better, "worse": d.worse})
             print(f"AUC {name} - {ref}: {d.mean:+.3f} ± {d.se:.3f} (standard error over {d.n} "

@@ -82,6 +82,7 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
 
     from flightsvc.evaluation import (
         SequenceRun,
+        best_of,
         paired_difference,
         run_tracker,
         write_plots,
@@ -113,7 +114,8 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
         rows.append(("MEAN", name, {**mean, "fps": float(np.mean(fps[name]))}))
     print(_format_table(rows))
     paired: list[dict[str, object]] = []
-    if len(seqs) > 1:
+    best_json: dict[str, object] | None = None
+    if len(seqs) > 1 and len(trackers) > 1:
         ref = trackers[0]
         for name in trackers[1:]:
             d = paired_difference([sc.auc for sc in per_tracker[ref]], [sc.auc for sc in per_tracker[name]])
@@ -121,11 +123,16 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
                            "se": d.se, "n": d.n, "better": d.better, "worse": d.worse})
             print(f"AUC {name} - {ref}: {d.mean:+.3f} ± {d.se:.3f} (standard error over {d.n} "
                   f"sequences; better on {d.better}, worse on {d.worse})")
+        best = best_of({t: [sc.auc for sc in per_tracker[t]] for t in trackers})
+        best_json = {"metric": "auc", "mean": best.mean, "wins": best.wins}
+        wins = ", ".join(f"{t} {n}" for t, n in best.wins.items())
+        print(f"AUC best tracker per sequence, chosen with hindsight: {best.mean:.3f} (best on: {wins})")
     if plots_dir is not None:
         label = ", ".join(Path(p).name for p in seq_paths)
         succ, prec = write_plots(runs, plots_dir, title=label if len(label) <= 40 else label[:37] + "...")
         print(f"plots → {succ}, {prec}")
-    return {"rows": [{"sequence": s, "tracker": t, **m} for s, t, m in rows], "paired": paired}
+    return {"rows": [{"sequence": s, "tracker": t, **m} for s, t, m in rows], "paired": paired,
+            "best_of": best_json}
 
 
 def _scores_dict(scores: object) -> dict[str, float]:
@@ -134,6 +141,14 @@ def _scores_dict(scores: object) -> dict[str, float]:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    import cv2
+    import torch
+
+    # One core by default, as on the companion computer: the fps column then means what it says,
+    # and two evals side by side on a 2-core machine do not oversubscribe it (which made the
+    # fusion tracker ~20x slower).
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
     result = _evaluate(args.seq_dirs, args.tracker or ["csrt"], Path(args.out) if args.out else None,
                        progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None)
     if args.json:
@@ -340,6 +355,12 @@ def _input_option(driver: str) -> str:
 
     options = get_driver(driver).options
     return "path" if "path" in options and "input" not in options else "input"
+
+
+def _positive_int(text: str) -> int:
+    if not text.strip().isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return int(text)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -686,6 +707,8 @@ def _build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
     ev.add_argument("--json", help="write the metrics table as JSON")
     ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")
+    ev.add_argument("--threads", type=_positive_int, default=1,
+                    help="intra-op threads for torch and OpenCV (default 1, one core as on the aircraft)")
     ev.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(func=_cmd_eval)
 

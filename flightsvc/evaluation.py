@@ -32,8 +32,17 @@ from perception.metrics import (
 from perception.tracking import Tracker
 from perception.types import BoxPx
 
-__all__ = ["PairedDifference", "SequenceRun", "mean_curves", "paired_difference", "run_tracker",
-           "write_plots", "write_predictions"]
+__all__ = [
+    "BestOf",
+    "PairedDifference",
+    "SequenceRun",
+    "best_of",
+    "mean_curves",
+    "paired_difference",
+    "run_tracker",
+    "write_plots",
+    "write_predictions",
+]
 
 _EMPTY = np.empty(0)
 
@@ -120,6 +129,37 @@ def paired_difference(a: SequenceABC[float], b: SequenceABC[float]) -> PairedDif
     mean = float(d.mean()) if n else float("nan")
     se = float(d.std(ddof=1) / np.sqrt(n)) if n >= 2 else float("nan")
     return PairedDifference(mean, se, n, int((d > 0).sum()), int((d < 0).sum()))
+
+
+@dataclass(frozen=True, slots=True)
+class BestOf:
+    """Per-sequence best of several trackers (:func:`best_of`)."""
+
+    mean: float
+    """Mean over sequences of the best tracker's score on each."""
+    wins: dict[str, int]
+    """How many sequences each tracker was the best on (ties go to the first listed)."""
+
+
+def best_of(scores: Mapping[str, SequenceABC[float]]) -> BestOf:
+    """Mean of the per-sequence maximum over trackers: what choosing the right tracker for each
+    sequence, with hindsight, would score.
+
+    It bounds any scheme that picks one of these trackers per sequence (a fusion that falls back
+    to whichever branch works), so a target above it needs a tracker that beats all of them on
+    some sequences. Sequences where any score is NaN are left out.
+    """
+    names = list(scores)
+    if not names:
+        raise ValueError("need at least one tracker")
+    if len({len(scores[n]) for n in names}) != 1:
+        raise ValueError("every tracker needs one score per sequence, in the same order")
+    table = np.asarray([scores[n] for n in names], dtype=np.float64)
+    table = table[:, np.isfinite(table).all(axis=0)]
+    if table.shape[1] == 0:
+        return BestOf(float("nan"), dict.fromkeys(names, 0))
+    winner = table.argmax(axis=0)
+    return BestOf(float(table.max(axis=0).mean()), {n: int((winner == i).sum()) for i, n in enumerate(names)})
 
 
 def mean_curves(runs: SequenceABC[SequenceRun]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

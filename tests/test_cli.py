@@ -75,6 +75,12 @@ def test_eval_writes_predictions_and_json(smoke_suite: Path, tmp_path: Path,
     assert (pair["tracker"], pair["reference"], pair["n"]) == ("kcf", "csrt", 2)
     assert pair["mean"] == pytest.approx(np.mean(diffs))
     assert f"AUC kcf - csrt: {pair['mean']:+.3f}" in table
+    # the hindsight best of the two, per sequence
+    best = json.loads(js.read_text())["best_of"]
+    per_seq_max = [max(auc[(s, "kcf")], auc[(s, "csrt")]) for s in sorted(seq_names)]
+    assert best["mean"] == pytest.approx(np.mean(per_seq_max))
+    assert sum(best["wins"].values()) == 2
+    assert f"chosen with hindsight: {best['mean']:.3f}" in table
     for name in seq_names:
         lines = (tmp_path / "pred" / "csrt" / f"{name}.txt").read_text().splitlines()
         assert len(lines) == len(open_sequence(smoke_suite / name))
@@ -87,3 +93,19 @@ def test_bad_input_gives_clear_error(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "no sequence found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["sim", "export", "--suite"])
+    with pytest.raises(SystemExit):
+        main(["eval", str(tmp_path / "junk"), "--threads", "0"])
+    assert "expected a whole number >= 1" in capsys.readouterr().err
+
+
+def test_eval_runs_on_the_given_threads(smoke_suite: Path, tmp_path: Path) -> None:
+    import torch
+
+    before = torch.get_num_threads(), cv2.getNumThreads()
+    try:
+        torch.set_num_threads(2)
+        assert main(["eval", str(smoke_suite), "--tracker", "kcf", "-q"]) == 0
+        assert (torch.get_num_threads(), cv2.getNumThreads()) == (1, 1)  # the one-core default
+    finally:
+        torch.set_num_threads(before[0])
+        cv2.setNumThreads(before[1])

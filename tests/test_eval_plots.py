@@ -86,3 +86,14 @@ def test_paired_difference_mean_se_and_counts() -> None:
     assert one.mean == pytest.approx(0.2) and np.isnan(one.se)
     with pytest.raises(ValueError, match="equal-length"):
         paired_difference([0.1, 0.2], [0.3])
+
+
+def test_best_of_takes_the_per_sequence_maximum() -> None:
+    from flightsvc.evaluation import best_of
+
+    b = best_of({"a": [0.5, 0.2, 0.4, 0.3], "b": [0.6, 0.1, 0.4, float("nan")], "c": [0.0, 0.9, 0.1, 0.2]})
+    # The NaN sequence is left out; the tie on the third goes to the first listed.
+    assert b.mean == pytest.approx((0.6 + 0.9 + 0.4) / 3)
+    assert b.wins == {"a": 1, "b": 1, "c": 1}
+    with pytest.raises(ValueError, match="one score per sequence"):
+        best_of({"a": [0.1, 0.2], "b": [0.3]})

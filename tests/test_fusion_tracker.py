@@ -218,6 +218,29 @@ def test_events_only_steps_in_combined_mode_fall_back_to_the_event_model() -> No
     assert np.mean(ious) > 0.5
 
 
+def _boxes(config: FusionConfig, obs: list[Observation], first: BoxPx) -> list[tuple[float, ...]]:
+    tracker = FusionTracker(config)
+    tracker.initialize(obs[0], first)
+    out = []
+    for o in obs[1:]:
+        box = tracker.update(o).box
+        assert box is not None
+        out.append((box.x, box.y, box.w, box.h))
+    return out
+
+
+def test_thermal_frames_are_not_fused_with_visible_band_events_unless_asked() -> None:
+    obs, boxes = _sequence(n=20)
+    ir = [Observation(o.t_us, Frame(o.frame.t_us, o.frame.image, Modality.IR), o.events)
+          for o in obs if o.frame is not None]
+    frames_only = _boxes(FusionConfig(mode="frames"), ir, boxes[0])
+    assert _boxes(FusionConfig(mode="combined"), ir, boxes[0]) == frames_only
+    assert _boxes(FusionConfig(mode="combined", ir_events=True), ir, boxes[0]) != frames_only
+    # Gray (visible) frames are fused with the events as before.
+    visible = _boxes(FusionConfig(mode="combined"), obs, boxes[0])
+    assert visible != _boxes(FusionConfig(mode="frames"), obs, boxes[0])
+
+
 @pytest.mark.slow
 def test_trained_net_beats_random_net_on_held_out_consistency() -> None:
     train_f, train_v = toy_triplets(np.random.default_rng(0), 32, size=96)

@@ -35,7 +35,8 @@ Modes: ``frames`` (frame branch only), ``events`` (event branch only), ``combine
 ``p = 1``) and ``combined*`` (eq. 18, frame skip weighted by ``frame_weight``). The tracker keeps
 one model per modality it has seen plus the fused one, so a ``combined`` tracker fed frames-only
 observations (or events-only ones) falls back to that branch's model; ``frames`` works on
-frames-only input and ignores events.
+frames-only input and ignores events. With thermal-IR frames the combined modes use the frames
+only unless ``FusionConfig.ir_events`` is set (the event camera sees visible light).
 
 Confidence: ``TrackResult.score`` is the response peak (≈ 1 when the search matches the model,
 since the label peak is 1; it can exceed 1 when the search carries more feature energy than the
@@ -68,7 +69,7 @@ from perception.tracking.dcf import (
     response_peak,
 )
 from perception.tracking.fusion_net import FusionNet, NetConfig, frame_to_input
-from perception.types import BoxPx, Observation, TrackResult, TrackState
+from perception.types import BoxPx, Modality, Observation, TrackResult, TrackState
 
 __all__ = [
     "Confidence",
@@ -142,6 +143,13 @@ class FusionConfig:
     track. 0 disables it. Not applied to a single response (``frames``/``events`` modes,
     feature fusion): gating the only model there cost AUC on hdr-val. 0.7 (LMCF's ratio for the
     response maximum): hdr-val fusion 0.386 vs 0.371 without (docs/TRACKER.md, session 3)."""
+    ir_events: bool = False
+    """Fuse the events with thermal-IR frames (combined modes). Off: with IR frames the tracker uses
+    the frame branch only. An event camera is a visible-band sensor; next to a thermal camera it
+    sees another scene (a quad that is hot in IR can be camouflaged against leaves in visible
+    light), and its branch pulled the fused track off on every thermal hdr-val sequence with a
+    small target: hdr-val ``fusion`` 0.385 → 0.406 with it off (+0.021 ± 0.012, better on 4,
+    worse on none; docs/TRACKER.md, session 4). Frames of other modalities are unaffected."""
     fusion: Literal["features", "responses"] = "features"
     """``features``: one DCF on the summed spectra (eq. 17/18). ``responses``: one DCF per branch,
     responses averaged with weights ``max(PSR - 1, 0)`` of each branch's best crop, so a branch
@@ -284,6 +292,9 @@ class FusionTracker:
         mode = self.config.mode
         image = None if obs.frame is None or mode == "events" else obs.frame.image
         events = None if mode == "frames" else obs.events
+        if (not self.config.ir_events and image is not None and obs.frame is not None
+                and obs.frame.modality is Modality.IR):
+            events = None
         return image, events
 
     def _features(

@@ -183,14 +183,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     spec = closed_loop_spec()
     mqtt = _demo_mqtt(args.mqtt)
     steps = 1 if args.flight_only else 3
-    print(f"1/{steps} closed-loop flight: camera component + mock autopilot ({args.flavour}) over "
-          f"MAVLink/UDP, {args.duration:.0f} s real time"
+    print(f"1/{steps} closed-loop flight: camera component (tracker {args.tracker}"
+          + (", with the event camera" if args.events else "") + f") + mock autopilot ({args.flavour}) "
+          f"over MAVLink/UDP, {args.duration:.0f} s real time"
           + (f", publishing to {args.mqtt} (flightsvc/{mqtt.vehicle}/track, .../health)" if mqtt else "")
           + "...")
     video = OverlayVideo(out / "flight.mp4", spec.width_px, spec.height_px, spec.fps)
     try:
         result = asyncio.run(run_closed_loop(Flavour.parse(args.flavour), duration_s=args.duration,
-                                             tracker=args.tracker, frame_sink=video, mqtt=mqtt))
+                                             tracker=args.tracker, frame_sink=video, mqtt=mqtt,
+                                             events=args.events))
     finally:
         video.close()
     doc = write_report(result, out / "report")
@@ -243,8 +245,9 @@ def _demo_suite(args: argparse.Namespace, out: Path) -> None:
     stats = export_suite("smoke", out / "smoke", workers=2, progress=not args.quiet)
     for s in stats:
         print(f"    {s.name}: {s.frames} frames, {s.events:,} events, {s.seconds:.1f} s")
-    print("3/3 tracking it with the OpenCV baselines, scoring, previews...")
-    result_eval = _evaluate([out / "smoke" / s.name for s in stats], ["csrt", "kcf"],
+    print("3/3 tracking it with the fusion tracker (frames + events) and the OpenCV baselines, "
+          "scoring, previews...")
+    result_eval = _evaluate([out / "smoke" / s.name for s in stats], ["fusion", "csrt", "kcf"],
                             out / "tracks", progress=not args.quiet)
     (out / "eval.json").write_text(json.dumps(result_eval, indent=2) + "\n", encoding="utf-8")
     for s in stats:
@@ -650,7 +653,13 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot",
                       help="mock autopilot flavour (default ardupilot)")
     demo.add_argument("--duration", type=float, default=20.0, help="flight seconds (default 20)")
-    demo.add_argument("--tracker", default="csrt", type=_tracker_spec, metavar="TRACKER")
+    demo.add_argument("--tracker", default="fusion", type=_tracker_spec, metavar="TRACKER",
+                      help="tracker in the camera component (default fusion, the project's own; "
+                           "csrt for OpenCV's)")
+    demo.add_argument("--events", action=argparse.BooleanOptionalAction, default=False,
+                      help="simulate the event camera too, in real time next to the renderer "
+                           "(default off: in this well-lit scene the events do not help the fusion "
+                           "tracker, and on 2 cores the simulator costs dropped frames)")
     demo.add_argument("--mqtt", metavar="URL",
                       help="also publish tracks and health to mqtt://HOST:PORT (no broker needed "
                            "otherwise; one that is down does not stop the demo)")

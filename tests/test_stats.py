@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from flightsvc.mqtt import encode_health
@@ -217,6 +217,7 @@ def test_invalid_observations_are_counted_never_raised() -> None:
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.floats(0.0, 6000.0), max_size=80),
        st.integers(1, 20))
+@example([8.988465674311579e307, 8.98846567431158e307], 1)  # a sum past the largest float
 def test_histogram_invariants_hold_for_any_input(values: list[float], window: int) -> None:
     hist = LatencyHistogram(window=window)
     for v in values:
@@ -226,7 +227,9 @@ def test_histogram_invariants_hold_for_any_input(values: list[float], window: in
     assert snap.count == len(valid) == sum(snap.bucket_counts)
     assert snap.invalid == len(values) - len(valid)
     assert snap.cumulative()[-1] == snap.count
-    assert snap.sum_ms == pytest.approx(math.fsum(valid), rel=1e-9, abs=1e-9)
+    # The running sum saturates at +inf once it passes the largest float (fsum raises there).
+    total = math.fsum(valid) if math.isfinite(sum(valid)) else math.inf
+    assert snap.sum_ms == pytest.approx(total, rel=1e-9, abs=1e-9)
     recent = valid[-window:]
     assert snap.recent_ms == tuple(sorted(recent))
     for q in (0.0, 0.5, 0.99, 1.0):

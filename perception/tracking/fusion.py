@@ -147,9 +147,10 @@ class FusionConfig:
     """Fuse the events with thermal-IR frames (combined modes). Off: with IR frames the tracker uses
     the frame branch only. An event camera is a visible-band sensor; next to a thermal camera it
     sees another scene (a quad that is hot in IR can be camouflaged against leaves in visible
-    light), and its branch pulled the fused track off on every thermal hdr-val sequence with a
-    small target: hdr-val ``fusion`` 0.385 → 0.406 with it off (+0.021 ± 0.012, better on 4,
-    worse on none; docs/TRACKER.md, session 4). Frames of other modalities are unaffected."""
+    light), and its branch pulled the fused track off on the thermal hdr-val sequences with
+    clutter or occlusion (ir-quad-leaves, ir-car-occ): hdr-val ``fusion`` 0.385 → 0.406 with it
+    off (+0.021 ± 0.012, better on 4, worse on none; docs/TRACKER.md, session 4). Frames of other
+    modalities are unaffected."""
     fusion: Literal["features", "responses"] = "features"
     """``features``: one DCF on the summed spectra (eq. 17/18). ``responses``: one DCF per branch,
     responses averaged with weights ``max(PSR - 1, 0)`` of each branch's best crop, so a branch

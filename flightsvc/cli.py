@@ -76,8 +76,11 @@ def _format_table(rows: list[tuple[str, str, dict[str, float]]]) -> str:
 
 
 def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
-              out_dir: Path | None, progress: bool, plots_dir: Path | None = None) -> dict[str, object]:
+              out_dir: Path | None, progress: bool, plots_dir: Path | None = None,
+              threads: int = 1) -> dict[str, object]:
+    import cv2
     import numpy as np
+    import torch
     from tqdm import tqdm
 
     from flightsvc.evaluation import (
@@ -92,6 +95,11 @@ def _evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
     from flightsvc.trackers import make_tracker
     from perception.metrics import SequenceScores, mean_scores
 
+    # One core by default, as on the companion computer: the fps column then means what it says,
+    # and two evals side by side on a 2-core machine do not oversubscribe it (which made the
+    # fusion tracker ~20x slower).
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
     seqs = discover_sequences(seq_paths)
     rows: list[tuple[str, str, dict[str, float]]] = []
     per_tracker: dict[str, list[SequenceScores]] = {t: [] for t in trackers}
@@ -141,16 +149,9 @@ def _scores_dict(scores: object) -> dict[str, float]:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    import cv2
-    import torch
-
-    # One core by default, as on the companion computer: the fps column then means what it says,
-    # and two evals side by side on a 2-core machine do not oversubscribe it (which made the
-    # fusion tracker ~20x slower).
-    torch.set_num_threads(args.threads)
-    cv2.setNumThreads(args.threads)
     result = _evaluate(args.seq_dirs, args.tracker or ["csrt"], Path(args.out) if args.out else None,
-                       progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None)
+                       progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None,
+                       threads=args.threads)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -33,10 +33,11 @@ Per step (``update``):
 
 Modes: ``frames`` (frame branch only), ``events`` (event branch only), ``combined`` (eq. 17,
 ``p = 1``) and ``combined*`` (eq. 18, frame skip weighted by ``frame_weight``). The tracker keeps
-one model per modality it has seen plus the fused one, so a ``combined`` tracker fed frames-only
-observations (or events-only ones) falls back to that branch's model; ``frames`` works on
-frames-only input and ignores events. With thermal-IR frames the combined modes use the frames
-only unless ``FusionConfig.ir_events`` is set (the event camera sees visible light).
+one model per modality it has seen (plus, with feature fusion, the fused one), so a
+``combined`` tracker fed frames-only observations (or events-only ones) falls back to that
+branch's model; ``frames`` works on frames-only input and ignores events. With thermal-IR
+frames the combined modes use the frames only unless ``FusionConfig.ir_events`` is set (the
+event camera sees visible light).
 
 Confidence: ``TrackResult.score`` is the response peak (≈ 1 when the search matches the model,
 since the label peak is 1; it can exceed 1 when the search carries more feature energy than the
@@ -291,12 +292,10 @@ class FusionTracker:
     # ------------------------------------------------------------------ inputs
     def _inputs(self, obs: Observation) -> tuple[npt.NDArray[np.uint8] | None, EventPacket | None]:
         mode = self.config.mode
-        image = None if obs.frame is None or mode == "events" else obs.frame.image
-        events = None if mode == "frames" else obs.events
-        if (not self.config.ir_events and image is not None and obs.frame is not None
-                and obs.frame.modality is Modality.IR):
-            events = None
-        return image, events
+        frame = None if mode == "events" else obs.frame
+        thermal = frame is not None and frame.modality is Modality.IR and not self.config.ir_events
+        events = None if mode == "frames" or thermal else obs.events
+        return (None if frame is None else frame.image), events
 
     def _features(
         self, image: npt.NDArray[np.uint8] | None, events: EventPacket | None, windows: list[Window],

@@ -330,6 +330,28 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_boxnet(args: argparse.Namespace) -> int:
+    from flightsvc.train import write_weights
+    from flightsvc.train_box import BoxTrainConfig, train_box_net
+
+    cfg = BoxTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
+                         max_sequences=args.max_sequences, workers=args.workers)
+    command = (f"flightsvc train boxnet --steps {args.steps} --seed {args.seed} --seed-sets {args.seed_sets}"
+               + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + f" --out {args.out}")
+    t0 = time.perf_counter()
+    net, prov = train_box_net(cfg, command=command,
+                              progress=None if args.quiet else print)
+    out = Path(args.out)
+    write_weights(out, net, prov)
+    err, zero = prov["validation_abs_error"], prov["validation_abs_error_zero_prediction"]
+    print(f"trained {args.steps} steps on {len(prov['sequences']) - len(prov['validation_sequences'])} "
+          f"sequences; validation |log size error| w {err['log_w']:.3f} h {err['log_h']:.3f} "
+          f"(predicting no change: {zero['log_w']:.3f} {zero['log_h']:.3f}); "
+          f"{time.perf_counter() - t0:.0f} s → {out}")
+    return 0
+
+
 def _cmd_bench_tracker(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -624,6 +646,18 @@ def _train_defaults() -> Any:
     return TrainConfig()
 
 
+def _box_train_defaults() -> Any:
+    from flightsvc.train_box import BoxTrainConfig
+
+    return BoxTrainConfig()
+
+
+def _shipped_box_weights_name() -> str:
+    from flightsvc.trackers import SHIPPED_BOX_WEIGHTS
+
+    return SHIPPED_BOX_WEIGHTS
+
+
 def _shipped_weights_name() -> str:
     from flightsvc.trackers import SHIPPED_WEIGHTS
 
@@ -799,6 +833,24 @@ def _build_parser() -> argparse.ArgumentParser:
                        help="npz cache of the rendered crop bank (reused when the settings match)")
     t_trk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     t_trk.set_defaults(func=_cmd_train_tracker)
+    box_defaults = _box_train_defaults()
+    t_box = train_sub.add_parser(
+        "boxnet", help="supervised training of the box-size net on hdr-train frames (one thread)")
+    t_box.add_argument("--steps", type=_positive_int, default=box_defaults.steps,
+                       help=f"Adam steps (default {box_defaults.steps})")
+    t_box.add_argument("--seed", type=int, default=0)
+    t_box.add_argument("--seed-sets", dest="seed_sets", type=_positive_int, default=box_defaults.seed_sets,
+                       help="hdr-train seed sets to render, the last held out "
+                            f"(default {box_defaults.seed_sets})")
+    t_box.add_argument("--max-sequences", dest="max_sequences", type=_positive_int,
+                       help="only the first N hdr-train scenarios per seed set (smoke runs)")
+    t_box.add_argument("--workers", type=_positive_int, default=box_defaults.workers,
+                       help=f"rendering processes (default {box_defaults.workers}; the result does not "
+                            "depend on it)")
+    t_box.add_argument("--out", default=f"perception/tracking/weights/{_shipped_box_weights_name()}",
+                       help="weights file to write (default: the shipped file)")
+    t_box.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    t_box.set_defaults(func=_cmd_train_boxnet)
 
     sim = sub.add_parser("sim", help="synthetic drone scenes")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")

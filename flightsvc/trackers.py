@@ -5,8 +5,11 @@ The fusion entries (``fusion`` = ``combined`` with response-level fusion, ``fusi
 weights (``perception/tracking/weights/fusion_v2.npz``,
 read here — the ``flightsvc`` side does the file I/O, :mod:`perception.tracking.weights` only
 parses bytes). If that file is missing they fall back to the random init with a warning; a
-present but corrupt file is an error. The ``*-random`` entries are the same net with its seeded
-random init, kept for the trained-vs-random comparison.
+present but corrupt file is an error. ``fusion``, ``fusion-star`` and ``frames`` also refine the
+box size with the shipped box net (``weights/boxnet_v1.npz``, :mod:`perception.tracking.box_net`;
+without it they report the DCF's box, with a warning; ``box_refine=false`` turns it off). The
+``*-random`` entries are the same feature net with its seeded random init and no box net, kept
+for the trained-vs-random comparison.
 """
 
 from __future__ import annotations
@@ -20,21 +23,32 @@ from typing import TYPE_CHECKING
 from perception.tracking import Tracker
 
 if TYPE_CHECKING:
+    from perception.tracking.box_net import BoxNet
     from perception.tracking.fusion_net import FusionNet
 
-__all__ = ["SHIPPED_WEIGHTS", "TRACKERS", "make_tracker", "parse_tracker_spec", "shipped_net"]
+__all__ = [
+    "SHIPPED_BOX_WEIGHTS",
+    "SHIPPED_WEIGHTS",
+    "TRACKERS",
+    "make_tracker",
+    "parse_tracker_spec",
+    "shipped_box_net",
+    "shipped_net",
+]
 
 log = logging.getLogger("flightsvc.trackers")
 
 SHIPPED_WEIGHTS = "fusion_v2.npz"
 """File name of the trained weights inside the ``perception.tracking`` package's ``weights/`` dir."""
+SHIPPED_BOX_WEIGHTS = "boxnet_v1.npz"
+"""File name of the trained box net in the same directory."""
 
 
 @functools.cache
-def _shipped_bytes() -> bytes | None:
-    ref = resources.files("perception.tracking").joinpath("weights", SHIPPED_WEIGHTS)
+def _shipped_bytes(name: str, fallback: str) -> bytes | None:
+    ref = resources.files("perception.tracking").joinpath("weights", name)
     if not ref.is_file():
-        log.warning("trained tracker weights %s not found: using the random init", SHIPPED_WEIGHTS)
+        log.warning("trained weights %s not found: %s", name, fallback)
         return None
     return ref.read_bytes()
 
@@ -43,8 +57,17 @@ def shipped_net() -> FusionNet | None:
     """A fresh copy of the shipped trained net (eval mode), or ``None`` when no file is shipped."""
     from perception.tracking.weights import loads_weights
 
-    data = _shipped_bytes()
+    data = _shipped_bytes(SHIPPED_WEIGHTS, "using the random init")
     return None if data is None else loads_weights(data).net
+
+
+def shipped_box_net() -> BoxNet | None:
+    """A fresh copy of the shipped box net (eval mode), or ``None`` when no file is shipped."""
+    from perception.tracking.box_net import BoxNet
+    from perception.tracking.weights import loads_weights
+
+    data = _shipped_bytes(SHIPPED_BOX_WEIGHTS, "reporting the DCF's box size")
+    return None if data is None else loads_weights(data, BoxNet).net
 
 
 def _opencv(kind: str) -> Callable[[], Tracker]:
@@ -60,9 +83,11 @@ def _fusion(mode: str, *, trained: bool, **preset: object) -> Callable[..., Trac
     def build(**options: object) -> Tracker:
         from perception.tracking.fusion import FusionConfig, FusionTracker
 
-        options = {**preset, **options}
-        net = shipped_net() if trained else None
-        return FusionTracker(FusionConfig(mode=mode, **options), net=net)  # type: ignore[arg-type]
+        config = FusionConfig(mode=mode, **{**preset, **options})  # type: ignore[arg-type]
+        if not trained:
+            return FusionTracker(config)
+        box_net = shipped_box_net() if config.box_refine and mode != "events" else None
+        return FusionTracker(config, net=shipped_net(), box_net=box_net)
 
     return build
 
@@ -82,6 +107,8 @@ TRACKERS: dict[str, Callable[..., Tracker]] = {
 
 
 def _option_value(text: str) -> object:
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
     for kind in (int, float):
         try:
             return kind(text)

@@ -44,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:  # torch is imported by the functions that need it, not by TrainConfig's users
+    from perception.tracking.fusion_net import FusionNet
     from perception.tracking.weights import LoadedWeights
 
 __all__ = [
@@ -431,7 +432,7 @@ def write_weights(path: Path, net: Any, provenance: dict[str, Any]) -> None:
     write_weights_bytes(path, dumps_weights(net, provenance))
 
 
-def read_weights(path: Path) -> LoadedWeights:
+def read_weights(path: Path) -> LoadedWeights[FusionNet]:
     """Read a weights file (the file I/O side; ``perception.tracking.weights.loads_weights`` parses)."""
     from perception.tracking.weights import WeightsError, loads_weights
 

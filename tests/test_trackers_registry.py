@@ -19,6 +19,14 @@ def test_spec_options_reach_the_fusion_config() -> None:
     assert tracker.config.mode == "combined"
 
 
+def test_boolean_options_are_booleans() -> None:
+    """``false`` must turn a flag off (a non-empty string would be truthy)."""
+    assert parse_tracker_spec("fusion:ir_events=false,box_refine=True")[1] == {
+        "ir_events": False, "box_refine": True}
+    tracker = make_tracker("fusion:ir_events=false")
+    assert isinstance(tracker, FusionTracker) and tracker.config.ir_events is False
+
+
 @pytest.mark.parametrize(("spec", "message"), [
     ("nope", "unknown tracker 'nope'"),
     ("csrt:interp=0.1", "takes no options"),

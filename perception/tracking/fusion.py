@@ -25,7 +25,17 @@ Per step (``update``):
 5. **Move** by the peak times the window/feature ratio; new size = window/(1 + padding), clipped to
    ``[max(0.2·init, 4), min(image, 5·init)]`` (per axis, with the axes the right way round:
    the reference swapped them, §1.1).
-6. **Model update** (eq. 15, linear interpolation with ``interp``): the best search crop's
+6. **Box size** (optional, a :class:`~perception.tracking.box_net.BoxNet` given): the reported box
+   keeps the DCF's centre; its size is the DCF's size times a per-axis factor ``exp(o)`` that the
+   box net moves towards its estimate (``box_rate`` of the predicted log ratio, at most
+   ``box_max_step``) and that is bounded by ``|o| ≤ box_authority``. It runs on the updates that
+   search the scale pyramid (every ``scale_interval``-th, and after a low-confidence step), so
+   the sizes are revisited together and the other updates pay nothing (~0.6 ms on one core).
+   The net compares the first frame's crop around the initial box with the current crop around
+   the reported box. The DCF's
+   own window is left alone: feeding the refined size back into the search (tried) cost hdr-val
+   AUC, because the response then moves with every size correction.
+7. **Model update** (eq. 15, linear interpolation with ``interp``): the best search crop's
    spectrum is re-centred on the new position with the shift theorem and used as the new
    template, so no 4th forward pass is needed (TRACKING.md §5 lever 3). Low-confidence steps do
    not update the model; with response fusion a branch whose peak falls below ``update_ratio``
@@ -60,6 +70,7 @@ import torch
 
 from perception.events import EventPacket
 from perception.events._voxel import DEFAULT_NUM_BINS, patch_affine, voxel_patch
+from perception.tracking.box_net import BoxNet, box_input
 from perception.tracking.dcf import (
     DEFAULT_LAMBDA,
     cosine_window,
@@ -157,6 +168,22 @@ class FusionConfig:
     responses averaged with weights ``max(PSR - 1, 0)`` of each branch's best crop, so a branch
     that sees nothing (a black frame, no events) does not drown the other. Measured on hdr-dev
     with the random init: 0.362 mean AUC against 0.250 for ``features`` (docs/TRACKER.md)."""
+    box_refine: bool = True
+    """Refine the reported box size with the box net, when the tracker is given one (module
+    docstring, step 6). ``False`` reports the DCF's box."""
+    box_rate: float = 0.6
+    """Fraction of the box net's predicted log size ratio applied per refinement."""
+    box_max_step: float = 0.1
+    """Largest change of the log size factor in one step (per axis)."""
+    box_authority: float = 0.1
+    """Bound on ``|log(reported size / DCF size)|`` per axis: the net, trained on simulated boxes
+    only, may move the box by at most ``exp(±0.1)`` ≈ ±10 % from what the DCF says. More authority
+    gains more on the simulated hdr-val but loses on real footage (the Anti-UAV boxes are drawn
+    looser than the drone's blob, and the net has never seen a real street). Shipped box net,
+    hdr-val AUC gain / real clips (OTB Crossing + 4 Anti-UAV, 0.612 without the net): 0.1:
+    +0.016 ± 0.004 / 0.612; 0.2: +0.022 ± 0.006 / 0.588; 0.3: +0.025 ± 0.008 / 0.560; unbounded:
+    +0.029 ± 0.013 / 0.524 (docs/TRACKER.md, session 5). 0.1 is the largest that costs nothing on
+    the real clips."""
     num_bins: int = DEFAULT_NUM_BINS
     seed: int = 0
     """Seed of the random init when no trained net is given."""
@@ -176,6 +203,8 @@ class FusionConfig:
             raise ValueError(f"update_ratio must be in [0, 1), got {self.update_ratio}")
         if not self.min_window_px >= 0.0:
             raise ValueError(f"min_window_px must be >= 0, got {self.min_window_px}")
+        if not (0.0 < self.box_rate <= 1.0 and self.box_max_step > 0.0 and self.box_authority >= 0.0):
+            raise ValueError(f"bad box_rate/box_max_step/box_authority in {self}")
         if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0 or self.aspect_step < 1.0:
             raise ValueError(f"bad scale/padding settings in {self}")
 
@@ -207,6 +236,15 @@ class _State:
     low_conf: bool = False
     peak_sum: dict[_Branch, float] = field(default_factory=dict)
     peak_n: dict[_Branch, int] = field(default_factory=dict)
+    template: npt.NDArray[np.float32] | None = None
+    """Gray crop of the first frame around the initial box (box net input), if refining."""
+    box_log: tuple[float, float] = (0.0, 0.0)
+    """log(reported size / DCF size) per axis (module docstring, step 6)."""
+
+    def box(self) -> BoxPx:
+        """The reported box: the DCF's centre, the refined size."""
+        w, h = self.w * math.exp(self.box_log[0]), self.h * math.exp(self.box_log[1])
+        return BoxPx(self.cx - w / 2.0, self.cy - h / 2.0, w, h)
 
     def confident(self, branch: _Branch, peak: float, ratio: float) -> bool:
         """The high-confidence update test (``FusionConfig.update_ratio``) for one branch."""
@@ -251,10 +289,12 @@ class FusionTracker:
     ``net`` defaults to a randomly initialised :class:`FusionNet` (seed ``config.seed``); pass a
     trained one to track with learned features. A given net is only read, under
     ``torch.inference_mode`` (its train/eval flag is left alone: the net has no dropout or
-    batch-norm, so both modes compute the same features).
+    batch-norm, so both modes compute the same features). ``box_net`` (optional) refines the
+    reported box size on frames (module docstring, step 6; off with ``config.box_refine = False``).
     """
 
-    def __init__(self, config: FusionConfig | None = None, net: FusionNet | None = None) -> None:
+    def __init__(self, config: FusionConfig | None = None, net: FusionNet | None = None,
+                 box_net: BoxNet | None = None) -> None:
         self.config = config if config is not None else FusionConfig()
         cfg = self.config
         if net is None:
@@ -262,6 +302,7 @@ class FusionTracker:
         if net.config.num_bins != cfg.num_bins:
             raise ValueError("net and config disagree on num_bins")
         self.net = net
+        self.box_net = box_net if cfg.box_refine else None
         self.name = "fusion-" + cfg.mode.replace("*", "-star")
         stride = self.net.config.stride
         if cfg.crop_px % (4 * stride):
@@ -387,6 +428,30 @@ class FusionTracker:
         angle = self._ky * dy + self._kx * dx
         return torch.polar(self._ones, angle).to(torch.complex64)
 
+    def _box_crop(self, image: npt.NDArray[np.uint8], box: BoxPx) -> npt.NDArray[np.float32]:
+        """Gray crop around ``box`` (times the box net's context) for the box net."""
+        assert self.box_net is not None
+        bc = self.box_net.config
+        win = (box.cx - box.w * bc.context / 2.0, box.cy - box.h * bc.context / 2.0,
+               box.w * bc.context, box.h * bc.context)
+        crop: npt.NDArray[np.float32] = crop_frame(image, [win], bc.crop_px)[0, 0]
+        return crop
+
+    def _refine_box(self, st: _State, image: npt.NDArray[np.uint8] | None) -> None:
+        """Move the size factor towards the box net's estimate (module docstring, step 6)."""
+        if self.box_net is None or st.template is None or image is None:
+            return
+        cfg = self.config
+        pred = self.box_net(box_input(st.template, self._box_crop(image, st.box())))[0].tolist()
+        limits = (st.min_wh, st.max_wh)
+        out = []
+        for axis, (size, log_now, p) in enumerate(zip((st.w, st.h), st.box_log, pred[2:], strict=True)):
+            step = min(max(cfg.box_rate * p, -cfg.box_max_step), cfg.box_max_step)
+            lo = max(-cfg.box_authority, math.log(limits[0][axis] / size))
+            hi = min(cfg.box_authority, math.log(limits[1][axis] / size))
+            out.append(min(max(log_now + step, lo), max(lo, hi)))
+        st.box_log = (out[0], out[1])
+
     def _windows(self, st: _State, levels: list[tuple[float, float]]) -> list[Window]:
         pad = 1.0 + self.config.padding
         floor = self.config.min_window_px
@@ -444,6 +509,8 @@ class FusionTracker:
         with torch.inference_mode():
             spectra = self._features(image, events, self._windows(st, [(1.0, 1.0)]))
             self._learn(st, spectra, 0, (0.0, 0.0), 1.0)
+        if self.box_net is not None and image is not None:
+            st.template = self._box_crop(image, box)
         self._state = st
         self.confidence = Confidence(peak=1.0, psr=math.inf)
 
@@ -493,6 +560,8 @@ class FusionTracker:
                 for b, value in peaks.items():
                     if b in sure:
                         st.remember(b, value)
+            if len(scale_ids) > 1 or len(self._levels) == 1:  # with the scale search (step 6)
+                self._refine_box(st, image)
         return self._result(obs, st, TrackState.TRACKING, peak.value)
 
     def _coast(self, obs: Observation, st: _State) -> TrackResult:
@@ -502,5 +571,4 @@ class FusionTracker:
 
     @staticmethod
     def _result(obs: Observation, st: _State, state: TrackState, score: float) -> TrackResult:
-        box = BoxPx(st.cx - st.w / 2.0, st.cy - st.h / 2.0, st.w, st.h)
-        return TrackResult(t_us=obs.t_us, box=box, score=float(score), state=state)
+        return TrackResult(t_us=obs.t_us, box=st.box(), score=float(score), state=state)

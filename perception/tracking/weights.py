@@ -1,4 +1,5 @@
-"""Serialise :class:`~perception.tracking.fusion_net.FusionNet` weights with their provenance.
+"""Serialise the tracker's nets (:class:`~perception.tracking.fusion_net.FusionNet`,
+:class:`~perception.tracking.box_net.BoxNet`) with their provenance.
 
 Pure: this module turns a net + provenance into ``bytes`` and ``bytes`` back into a net; it never
 touches the file system (the ``flightsvc`` side reads and writes files: ``flightsvc.train``
@@ -8,8 +9,9 @@ Format (``.npz``, numpy's zip of ``.npy`` members, loaded with ``allow_pickle=Fa
 can never run code):
 
 * ``param/<name>`` — one float32 array per ``state_dict`` entry (persistent buffers included);
-* ``__meta__`` — a uint8 array holding UTF-8 JSON ``{"format": FORMAT, "net_config": {...},
-  "sha256": <digest of the parameters>, "provenance": {...}}``.
+* ``__meta__`` — a uint8 array holding UTF-8 JSON ``{"format": FORMAT | BOX_FORMAT,
+  "net_config": {...}, "sha256": <digest of the parameters>, "provenance": {...}}``. The format tag
+  names the net; :func:`loads_weights` refuses a file of the other kind.
 
 The digest covers every parameter's name, shape and bytes, so a file that unzips but was edited
 or mixed up fails loudly instead of tracking with wrong weights. Round trips are bit-exact.
@@ -24,17 +26,20 @@ import json
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeVar, overload
 
 import numpy as np
 import numpy.typing as npt
 import torch
 
+from perception.tracking.box_net import BoxNet, BoxNetConfig
 from perception.tracking.fusion_net import FusionNet, NetConfig
 
-__all__ = ["FORMAT", "LoadedWeights", "WeightsError", "dumps_weights", "loads_weights"]
+__all__ = ["BOX_FORMAT", "FORMAT", "LoadedWeights", "WeightsError", "dumps_weights", "loads_weights"]
 
 FORMAT = "flightsvc-fusionnet/1"
+BOX_FORMAT = "flightsvc-boxnet/1"
+Net = TypeVar("Net", FusionNet, BoxNet)
 _META = "__meta__"
 _PREFIX = "param/"
 
@@ -44,10 +49,10 @@ class WeightsError(ValueError):
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class LoadedWeights:
+class LoadedWeights(Generic[Net]):
     """A net in eval mode and the provenance dict stored with it."""
 
-    net: FusionNet
+    net: Net
     provenance: dict[str, Any]
 
 
@@ -61,16 +66,20 @@ def _digest(arrays: Mapping[str, npt.NDArray[np.float32]]) -> str:
     return h.hexdigest()
 
 
-def _state_arrays(net: FusionNet) -> dict[str, npt.NDArray[np.float32]]:
+def _state_arrays(net: torch.nn.Module) -> dict[str, npt.NDArray[np.float32]]:
     return {k: v.detach().cpu().to(torch.float32).numpy().copy() for k, v in net.state_dict().items()}
 
 
-def dumps_weights(net: FusionNet, provenance: Mapping[str, Any]) -> bytes:
+def _config_dict(config: NetConfig | BoxNetConfig) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+
+
+def dumps_weights(net: FusionNet | BoxNet, provenance: Mapping[str, Any]) -> bytes:
     """The weights file for ``net`` as bytes; ``provenance`` must be JSON-serialisable."""
     arrays = _state_arrays(net)
     meta = {
-        "format": FORMAT,
-        "net_config": dataclasses.asdict(net.config),
+        "format": BOX_FORMAT if isinstance(net, BoxNet) else FORMAT,
+        "net_config": _config_dict(net.config),
         "sha256": _digest(arrays),
         "provenance": dict(provenance),
     }
@@ -85,8 +94,15 @@ def dumps_weights(net: FusionNet, provenance: Mapping[str, Any]) -> bytes:
     return buf.getvalue()
 
 
-def loads_weights(data: bytes) -> LoadedWeights:
-    """Parse a weights file's bytes → :class:`LoadedWeights`; :class:`WeightsError` if invalid."""
+@overload
+def loads_weights(data: bytes) -> LoadedWeights[FusionNet]: ...
+@overload
+def loads_weights(data: bytes, kind: type[Net]) -> LoadedWeights[Net]: ...
+
+
+def loads_weights(data: bytes, kind: type[Any] = FusionNet) -> LoadedWeights[Any]:
+    """Parse a weights file's bytes → :class:`LoadedWeights` holding a ``kind`` net (default
+    :class:`FusionNet`); :class:`WeightsError` if invalid or a file for another net."""
     if not data:
         raise WeightsError("empty weights data")
     try:
@@ -100,18 +116,24 @@ def loads_weights(data: bytes) -> LoadedWeights:
         meta = json.loads(members.pop(_META).tobytes().decode())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise WeightsError(f"weights metadata is not valid JSON: {exc}") from exc
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    expected_format = BOX_FORMAT if kind is BoxNet else FORMAT
+    if not isinstance(meta, dict) or meta.get("format") != expected_format:
         found = meta.get("format") if isinstance(meta, dict) else meta
-        raise WeightsError(f"unsupported weights format {found!r} (expected {FORMAT!r})")
+        raise WeightsError(f"unsupported weights format {found!r} (expected {expected_format!r})")
     arrays = {k[len(_PREFIX):]: v.astype(np.float32, copy=False) for k, v in members.items()
               if k.startswith(_PREFIX)}
     if _digest(arrays) != meta.get("sha256"):
         raise WeightsError("weights checksum mismatch (file corrupt or edited)")
+    net: FusionNet | BoxNet
     try:
-        cfg = NetConfig(**meta["net_config"])
-    except (TypeError, ValueError, KeyError) as exc:
+        raw = meta["net_config"]
+        if kind is BoxNet:
+            fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+            net = BoxNet(BoxNetConfig(**fields))
+        else:
+            net = FusionNet(NetConfig(**raw))
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
         raise WeightsError(f"bad net_config in weights file: {exc}") from exc
-    net = FusionNet(cfg)
     expected = net.state_dict()
     if set(expected) != set(arrays):
         raise WeightsError(f"parameter names differ: missing {sorted(set(expected) - set(arrays))}, "

@@ -1,0 +1,267 @@
+"""The box-size net: its input, its training data and loop, its weights file, its use in the tracker."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from flightsvc.cli import main
+from flightsvc.trackers import make_tracker, shipped_box_net
+from flightsvc.train import read_weights
+from flightsvc.train_box import (
+    BoxSequence,
+    BoxTrainConfig,
+    box_train_specs,
+    fit_box_net,
+    sample_box_batch,
+)
+from perception.tracking.box_net import BoxNet, BoxNetConfig, box_input
+from perception.tracking.fusion import FusionConfig, FusionTracker
+from perception.tracking.fusion_net import FusionNet
+from perception.tracking.weights import BOX_FORMAT, WeightsError, dumps_weights, loads_weights
+from perception.types import BoxPx, Frame, Modality, Observation, TrackState
+
+S, CTX = 64, 3.0
+
+
+def _blob_sequence(seed: int, n: int = 40, w: int = 160, h: int = 120) -> BoxSequence:
+    """A bright rectangle on a dark noisy background, drifting and changing size frame by frame."""
+    rng = np.random.default_rng(seed)
+    frames = np.empty((n, h, w), dtype=np.uint8)
+    boxes = np.empty((n, 4))
+    bw, bh = rng.uniform(8, 20, size=2)
+    for k in range(n):
+        bw = float(np.clip(bw * math.exp(rng.normal(0, 0.05)), 6, 24))
+        bh = float(np.clip(bh * math.exp(rng.normal(0, 0.05)), 6, 24))
+        cx, cy = 80 + 15 * math.sin(k / 7 + seed), 60 + 10 * math.cos(k / 9)
+        img = rng.normal(40, 6, size=(h, w))
+        x0, y0 = round(cx - bw / 2), round(cy - bh / 2)
+        x1, y1 = x0 + round(bw), y0 + round(bh)
+        img[y0:y1, x0:x1] = 200
+        frames[k] = np.clip(img, 0, 255).astype(np.uint8)
+        boxes[k] = (x0, y0, x1 - x0, y1 - y0)
+    return BoxSequence(frames, boxes, np.arange(n))
+
+
+def _extent(crop: np.ndarray) -> tuple[float, float]:
+    """Width and height (pixels) of the bright part of a crop."""
+    mask = crop > 120
+    return float(mask.any(axis=0).sum()), float(mask.any(axis=1).sum())
+
+
+# ------------------------------------------------------------------ the net and its input
+def test_box_net_shape_and_seeded_init() -> None:
+    x = box_input(np.zeros((3, S, S)), np.ones((3, S, S)))
+    assert x.shape == (3, 2, S, S)
+    assert BoxNet(seed=1)(x).shape == (3, 4)
+    a, b, c = BoxNet(seed=1).state_dict(), BoxNet(seed=1).state_dict(), BoxNet(seed=2).state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+@pytest.mark.parametrize(("bad", "message"), [
+    ({"crop_px": 40}, "crop_px"), ({"context": 1.0}, "context"), ({"channels": (16, 32, 32)}, "channels"),
+    ({"hidden": 0}, "hidden"),
+])
+def test_box_net_config_rejects_bad_shapes(bad: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        BoxNetConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_box_input_standardises_each_crop_and_leaves_inputs_alone() -> None:
+    rng = np.random.default_rng(0)
+    tpl, search = rng.uniform(0, 255, (S, S)), rng.uniform(0, 60, (S, S))
+    before = tpl.copy()
+    x = box_input(tpl, search)
+    assert np.array_equal(tpl, before)
+    assert np.allclose(x.mean(dim=(2, 3)).numpy(), 0.0, atol=1e-4)
+    # an offset changes nothing; a gain only through the small std floor (harsh light)
+    assert torch.allclose(box_input(tpl + 50.0, search), x, atol=1e-5)
+    assert torch.allclose(box_input(tpl, 3.0 * search), x, rtol=0.1, atol=1e-4)
+
+
+# ------------------------------------------------------------------ training data
+def test_labels_are_zero_without_jitter() -> None:
+    cfg = BoxTrainConfig(template_jitter=0.0, size_jitter=0.0, pos_sd=0.0)
+    _, y = sample_box_batch([_blob_sequence(0)], 16, np.random.default_rng(0), cfg, S, CTX)
+    assert np.allclose(y, 0.0)
+
+
+def test_size_labels_match_the_target_extent_in_the_crops() -> None:
+    """log(target extent in the search crop / expected extent) equals the label, and the template
+    jitter shows up in the template crop the same way."""
+    cfg = BoxTrainConfig(template_jitter=0.0, size_jitter=0.4, pos_sd=0.0)
+    x, y = sample_box_batch([_blob_sequence(1), _blob_sequence(2)], 32, np.random.default_rng(1), cfg, S, CTX)
+    measured = []
+    for crop in x[:, 1]:
+        w, h = _extent(crop)
+        measured.append((math.log(w * CTX / S), math.log(h * CTX / S)))
+    err = np.abs(np.array(measured) - y[:, 2:])
+    assert np.median(err) < 0.08  # a pixel of rounding on a ~20 px extent
+    assert np.std(y[:, 2:]) > 0.1  # the jitter really varies the size
+
+
+def test_template_jitter_enters_the_label() -> None:
+    """With only the template jittered, the label is the template's own log scale factor, which
+    shrinks or grows the target in the template crop accordingly."""
+    cfg = BoxTrainConfig(template_jitter=0.3, size_jitter=0.0, pos_sd=0.0)
+    x, y = sample_box_batch([_blob_sequence(3)], 32, np.random.default_rng(2), cfg, S, CTX)
+    tpl_scale = []
+    for crop in x[:, 0]:
+        w, h = _extent(crop)
+        tpl_scale.append((math.log(S / (w * CTX)), math.log(S / (h * CTX))))
+    # the template box was box*exp(u), so the target fills exp(-u) of it: measured ≈ u = label
+    assert np.median(np.abs(np.array(tpl_scale) - y[:, 2:])) < 0.08
+    assert np.abs(y[:, 2:]).max() > 0.15
+
+
+def test_sampling_is_seeded() -> None:
+    cfg = BoxTrainConfig()
+    seqs = [_blob_sequence(4)]
+    a = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, S, CTX)
+    b = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, S, CTX)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_training_specs_are_training_seeds_only() -> None:
+    specs = box_train_specs(BoxTrainConfig(seed_sets=3))
+    assert len(specs) == 72 and len({sp.seed for sp in specs}) == 72
+    assert min(sp.seed for sp in specs) >= 1000
+    assert len({sp.name for sp in specs}) == 72
+    with pytest.raises(ValueError, match="non-training"):
+        box_train_specs(BoxTrainConfig(suite="hdr-dev"))
+    with pytest.raises(ValueError, match="seed_sets"):
+        BoxTrainConfig(seed_sets=1)
+
+
+def test_fit_learns_the_size_of_a_blob() -> None:
+    """A short run on blob sequences beats predicting "no change" on held-out blob sequences."""
+    cfg = BoxTrainConfig(steps=250, batch_size=32, val_samples=256)
+    train, val = [_blob_sequence(s) for s in range(6)], [_blob_sequence(s) for s in (10, 11)]
+    net, facts = fit_box_net(train, val, cfg)
+    err, zero = facts["validation_abs_error"], facts["validation_abs_error_zero_prediction"]
+    assert err["log_w"] < 0.7 * zero["log_w"] and err["log_h"] < 0.7 * zero["log_h"]
+    assert not net.training
+
+
+# ------------------------------------------------------------------ weights file
+def test_box_weights_round_trip_and_kind_check() -> None:
+    net = BoxNet(seed=3)
+    data = dumps_weights(net, {"command": "test"})
+    loaded = loads_weights(data, BoxNet)
+    assert loaded.provenance == {"command": "test"}
+    assert loaded.net.config == net.config
+    assert all(torch.equal(v, loaded.net.state_dict()[k]) for k, v in net.state_dict().items())
+    with pytest.raises(WeightsError, match=BOX_FORMAT):
+        loads_weights(data)  # a box-net file is not a feature-net file
+    with pytest.raises(WeightsError, match="flightsvc-fusionnet"):
+        loads_weights(dumps_weights(FusionNet(seed=0), {}), BoxNet)
+
+
+def test_shipped_box_net_has_its_provenance() -> None:
+    ref = Path(__file__).resolve().parents[1] / "perception/tracking/weights/boxnet_v1.npz"
+    if not ref.is_file():
+        pytest.skip("no shipped box net")
+    loaded = loads_weights(ref.read_bytes(), BoxNet)
+    prov = loaded.provenance
+    assert prov["command"].startswith("flightsvc train boxnet")
+    assert prov["data_suite"] == "hdr-train" and all("train-" in n for n in prov["sequences"])
+    assert set(prov["validation_sequences"]) <= set(prov["sequences"])
+    err, zero = prov["validation_abs_error"], prov["validation_abs_error_zero_prediction"]
+    assert err["log_w"] < zero["log_w"] and err["log_h"] < zero["log_h"]
+    assert shipped_box_net() is not None
+
+
+def test_cli_train_boxnet_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "box.npz"
+    assert main(["train", "boxnet", "--steps", "3", "--seed-sets", "2", "--max-sequences", "1",
+                 "--out", str(out), "-q"]) == 0
+    assert "validation |log size error|" in capsys.readouterr().out
+    prov = loads_weights(out.read_bytes(), BoxNet).provenance
+    assert prov["command"] == ("flightsvc train boxnet --steps 3 --seed 0 --seed-sets 2 --max-sequences 1 "
+                               f"--out {out}")
+    assert len(prov["sequences"]) == 2 and len(prov["validation_sequences"]) == 1
+    with pytest.raises(WeightsError):
+        read_weights(out)  # the feature-net reader refuses it
+
+
+# ------------------------------------------------------------------ in the tracker
+def _growing_square(n: int = 30) -> tuple[list[Observation], list[BoxPx]]:
+    rng = np.random.default_rng(7)
+    bg = rng.normal(60, 8, size=(120, 160))
+    obs, boxes = [], []
+    for k in range(n):
+        side = 12 + 0.4 * k
+        cx, cy = 70 + 0.8 * k, 60.0
+        img = bg.copy()
+        x0, y0 = round(cx - side / 2), round(cy - side / 2)
+        img[y0:y0 + round(side), x0:x0 + round(side)] = 210
+        frame = Frame(t_us=k * 33_333, image=np.clip(img, 0, 255).astype(np.uint8), modality=Modality.GRAY)
+        obs.append(Observation(t_us=k * 33_333, frame=frame))
+        boxes.append(BoxPx(x0, y0, round(side), round(side)))
+    return obs, boxes
+
+
+def _run(tracker: FusionTracker, obs: list[Observation], init: BoxPx) -> list[BoxPx]:
+    tracker.initialize(obs[0], init)
+    out = [init]
+    for o in obs[1:]:
+        r = tracker.update(o)
+        assert r.box is not None
+        out.append(r.box)
+    return out
+
+
+def test_box_net_moves_only_the_size_within_its_authority() -> None:
+    obs, gt = _growing_square()
+    cfg = FusionConfig(mode="frames")
+    plain = _run(FusionTracker(cfg), obs, gt[0])
+    refined_tracker = FusionTracker(cfg, box_net=BoxNet(seed=0).eval())
+    refined = _run(refined_tracker, obs, gt[0])
+    bound = math.exp(cfg.box_authority) + 1e-9
+    for a, b in zip(plain, refined, strict=True):
+        assert a.cx == pytest.approx(b.cx) and a.cy == pytest.approx(b.cy)
+        assert 1 / bound <= b.w / a.w <= bound and 1 / bound <= b.h / a.h <= bound
+    assert any(abs(b.w - a.w) > 1e-6 for a, b in zip(plain, refined, strict=True))
+    off = _run(FusionTracker(dataclasses.replace(cfg, box_refine=False), box_net=BoxNet(seed=0)), obs, gt[0])
+    assert off == plain
+
+
+def test_trained_box_net_follows_a_growing_target() -> None:
+    """A box net trained (briefly, on blob sequences) on growing/shrinking targets makes the
+    reported box follow a square that grows by 2/3 better than the DCF's pyramid alone."""
+    net, _ = fit_box_net([_blob_sequence(s) for s in range(6)], [_blob_sequence(9)],
+                         BoxTrainConfig(steps=250, batch_size=32, val_samples=64))
+    obs, gt = _growing_square()
+    cfg = FusionConfig(mode="frames", box_authority=0.5)
+    plain = _run(FusionTracker(cfg), obs, gt[0])
+    refined = _run(FusionTracker(cfg, box_net=net), obs, gt[0])
+    err_plain = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(plain[-10:], gt[-10:], strict=True)])
+    err_refined = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(refined[-10:], gt[-10:], strict=True)])
+    assert err_refined < err_plain
+
+
+def test_registry_gives_the_frame_trackers_the_box_net() -> None:
+    if shipped_box_net() is None:
+        pytest.skip("no shipped box net")
+    for name in ("fusion", "frames", "fusion-star"):
+        assert make_tracker(name).box_net is not None  # type: ignore[attr-defined]
+    assert make_tracker("events").box_net is None  # type: ignore[attr-defined]
+    assert make_tracker("fusion-random").box_net is None  # type: ignore[attr-defined]
+    assert make_tracker("fusion:box_refine=false").box_net is None  # type: ignore[attr-defined]
+
+
+def test_box_net_is_not_used_while_coasting() -> None:
+    obs, gt = _growing_square(6)
+    tracker = FusionTracker(FusionConfig(mode="frames"), box_net=BoxNet(seed=0).eval())
+    tracker.initialize(obs[0], gt[0])
+    tracker.update(obs[1])
+    before = tracker.update(obs[2]).box
+    flat = np.full_like(obs[3].frame.image, 60)  # type: ignore[union-attr]
+    r = tracker.update(Observation(t_us=obs[3].t_us, frame=Frame(obs[3].t_us, flat, Modality.GRAY)))
+    assert r.state is TrackState.COASTING and r.box == before

@@ -389,6 +389,13 @@ def _positive_int(text: str) -> int:
     return int(text)
 
 
+def _seed_sets(text: str) -> int:
+    value = _positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"expected >= 2 seed sets (the last one is held out), got {text!r}")
+    return value
+
+
 def _size(text: str) -> tuple[int, int]:
     w, sep, h = text.lower().partition("x")
     if not (sep and w.isdigit() and h.isdigit() and int(w) > 0 and int(h) > 0):
@@ -839,7 +846,7 @@ def _build_parser() -> argparse.ArgumentParser:
     t_box.add_argument("--steps", type=_positive_int, default=box_defaults.steps,
                        help=f"Adam steps (default {box_defaults.steps})")
     t_box.add_argument("--seed", type=int, default=0)
-    t_box.add_argument("--seed-sets", dest="seed_sets", type=_positive_int, default=box_defaults.seed_sets,
+    t_box.add_argument("--seed-sets", dest="seed_sets", type=_seed_sets, default=box_defaults.seed_sets,
                        help="hdr-train seed sets to render, the last held out "
                             f"(default {box_defaults.seed_sets})")
     t_box.add_argument("--max-sequences", dest="max_sequences", type=_positive_int,

@@ -46,6 +46,7 @@ import numpy.typing as npt
 if TYPE_CHECKING:  # torch is imported by the functions that need it, not by TrainConfig's users
     from perception.tracking.fusion_net import FusionNet
     from perception.tracking.weights import LoadedWeights
+    from sim.scene import SceneSpec
 
 __all__ = [
     "TrainConfig",
@@ -56,6 +57,7 @@ __all__ = [
     "sequence_triplets",
     "train_on_bank",
     "train_tracker",
+    "training_specs",
     "write_weights",
 ]
 
@@ -198,20 +200,26 @@ def sequence_triplets(
     return out_f[:kept], out_v[:kept]
 
 
+def training_specs(suite: str, max_sequences: int | None = None) -> list[SceneSpec]:
+    """The specs of ``suite`` (its first ``max_sequences``); ValueError if any is not a training
+    sequence, so an evaluation suite can never be trained on."""
+    from sim import suite_specs
+    from sim.scene import Split
+
+    specs = suite_specs(suite)[:max_sequences]
+    bad = [sp.name for sp in specs if sp.split is not Split.TRAIN]
+    if bad:
+        raise ValueError(f"suite {suite!r} has non-training sequences {bad}: refusing to train on them")
+    return specs
+
+
 def build_bank(
     config: TrainConfig, *, progress: Callable[[str], None] | None = None,
 ) -> TripletBank:
     """Render the training suite one sequence at a time and collect its triplets (training seeds only)."""
-    from sim import render_sequence, suite_specs
-    from sim.scene import Split
+    from sim import render_sequence
 
-    specs = suite_specs(config.suite)
-    if config.max_sequences is not None:
-        specs = specs[: config.max_sequences]
-    bad = [sp.name for sp in specs if sp.split is not Split.TRAIN]
-    if bad:
-        raise ValueError(f"suite {config.suite!r} has non-training sequences {bad}: "
-                         "refusing to train on them")
+    specs = training_specs(config.suite, config.max_sequences)
     rng = np.random.default_rng([config.seed, 1])
     frames: list[npt.NDArray[np.uint8]] = []
     voxels: list[npt.NDArray[np.float16]] = []

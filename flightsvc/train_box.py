@@ -102,16 +102,10 @@ class BoxSequence(NamedTuple):
 
 def box_train_specs(config: BoxTrainConfig) -> list[SceneSpec]:
     """The training specs of every seed set (module docstring, step 1); refuses non-training suites."""
+    from flightsvc.train import training_specs
     from sim import suite_specs
-    from sim.scene import Split
 
-    base = suite_specs(config.suite)
-    if config.max_sequences is not None:
-        base = base[: config.max_sequences]
-    bad = [sp.name for sp in base if sp.split is not Split.TRAIN]
-    if bad:
-        raise ValueError(f"suite {config.suite!r} has non-training sequences {bad}: "
-                         "refusing to train on them")
+    base = training_specs(config.suite, config.max_sequences)
     offset = len(suite_specs(config.suite))
     return [dataclasses.replace(sp, seed=sp.seed + j * offset, name=f"{sp.name}-s{j}")
             for j in range(config.seed_sets) for sp in base]

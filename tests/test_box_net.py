@@ -190,6 +190,12 @@ def test_cli_train_boxnet_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[st
         read_weights(out)  # the feature-net reader refuses it
 
 
+def test_cli_train_boxnet_needs_a_held_out_seed_set(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["train", "boxnet", "--seed-sets", "1"])
+    assert "held out" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ in the tracker
 def _growing_square(n: int = 30) -> tuple[list[Observation], list[BoxPx]]:
     rng = np.random.default_rng(7)

@@ -32,9 +32,8 @@ Per step (``update``):
    search the scale pyramid (every ``scale_interval``-th, and after a low-confidence step), so
    the sizes are revisited together and the other updates pay nothing (~0.6 ms on one core).
    The net compares the first frame's crop around the initial box with the current crop around
-   the reported box. The DCF's
-   own window is left alone: feeding the refined size back into the search (tried) cost hdr-val
-   AUC, because the response then moves with every size correction.
+   the reported box. The DCF's own window is left alone: feeding the refined size back into the
+   search (tried) cost hdr-val AUC, because the response then moves with every size correction.
 7. **Model update** (eq. 15, linear interpolation with ``interp``): the best search crop's
    spectrum is re-centred on the new position with the shift theorem and used as the new
    template, so no 4th forward pass is needed (TRACKING.md §5 lever 3). Low-confidence steps do
@@ -174,16 +173,17 @@ class FusionConfig:
     box_rate: float = 0.6
     """Fraction of the box net's predicted log size ratio applied per refinement."""
     box_max_step: float = 0.1
-    """Largest change of the log size factor in one step (per axis)."""
+    """Largest change of the log size factor in one refinement (per axis)."""
     box_authority: float = 0.1
     """Bound on ``|log(reported size / DCF size)|`` per axis: the net, trained on simulated boxes
     only, may move the box by at most ``exp(±0.1)`` ≈ ±10 % from what the DCF says. More authority
     gains more on the simulated hdr-val but loses on real footage (the Anti-UAV boxes are drawn
     looser than the drone's blob, and the net has never seen a real street). Shipped box net,
-    hdr-val AUC gain / real clips (OTB Crossing + 4 Anti-UAV, 0.612 without the net): 0.1:
-    +0.016 ± 0.004 / 0.612; 0.2: +0.022 ± 0.006 / 0.588; 0.3: +0.025 ± 0.008 / 0.560; unbounded:
-    +0.029 ± 0.013 / 0.524 (docs/TRACKER.md, session 5). 0.1 is the largest that costs nothing on
-    the real clips."""
+    hdr-val AUC gain / real clips (OTB Crossing + 4 Anti-UAV, 0.612 without the net), refining on
+    every update at rate 0.3: 0.1: +0.016 ± 0.004 / 0.612; 0.2: +0.022 ± 0.006 / 0.588; 0.3:
+    +0.025 ± 0.008 / 0.560; unbounded: +0.029 ± 0.013 / 0.524 (docs/TRACKER.md, session 5). 0.1 is
+    the largest that costs nothing on the real clips; with the shipped schedule (scale-search
+    updates, rate 0.6) it gives +0.015 ± 0.004 on hdr-val and 0.612 on the real clips."""
     num_bins: int = DEFAULT_NUM_BINS
     seed: int = 0
     """Seed of the random init when no trained net is given."""

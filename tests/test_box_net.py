@@ -223,33 +223,57 @@ def _run(tracker: FusionTracker, obs: list[Observation], init: BoxPx) -> list[Bo
     return out
 
 
-def test_box_net_moves_only_the_size_within_its_authority() -> None:
+def test_box_net_stays_within_its_authority() -> None:
     obs, gt = _growing_square()
     cfg = FusionConfig(mode="frames")
     plain = _run(FusionTracker(cfg), obs, gt[0])
-    refined_tracker = FusionTracker(cfg, box_net=BoxNet(seed=0).eval())
-    refined = _run(refined_tracker, obs, gt[0])
+    refined = _run(FusionTracker(cfg, box_net=BoxNet(seed=0).eval()), obs, gt[0])
     bound = math.exp(cfg.box_authority) + 1e-9
     for a, b in zip(plain, refined, strict=True):
-        assert a.cx == pytest.approx(b.cx) and a.cy == pytest.approx(b.cy)
         assert 1 / bound <= b.w / a.w <= bound and 1 / bound <= b.h / a.h <= bound
+        assert abs(b.cx - a.cx) <= cfg.box_centre_authority * b.w + 1e-9
+        assert abs(b.cy - a.cy) <= cfg.box_centre_authority * b.h + 1e-9
     assert any(abs(b.w - a.w) > 1e-6 for a, b in zip(plain, refined, strict=True))
+    assert any(abs(b.cx - a.cx) > 1e-6 for a, b in zip(plain, refined, strict=True))
+    size_only_cfg = dataclasses.replace(cfg, box_centre_authority=0.0)
+    size_only = _run(FusionTracker(size_only_cfg, box_net=BoxNet(seed=0)), obs, gt[0])
+    assert all(a.cx == pytest.approx(b.cx) and a.cy == pytest.approx(b.cy)
+               for a, b in zip(plain, size_only, strict=True))
     off = _run(FusionTracker(dataclasses.replace(cfg, box_refine=False), box_net=BoxNet(seed=0)), obs, gt[0])
     assert off == plain
 
 
-def test_trained_box_net_follows_a_growing_target() -> None:
-    """A box net trained (briefly, on blob sequences) on growing/shrinking targets makes the
-    reported box follow a square that grows by 2/3 better than the DCF's pyramid alone."""
+@pytest.fixture(scope="module")
+def blob_net() -> BoxNet:
+    """A box net trained briefly on growing/shrinking, drifting bright blobs."""
     net, _ = fit_box_net([_blob_sequence(s) for s in range(6)], [_blob_sequence(9)],
                          BoxTrainConfig(steps=250, batch_size=32, val_samples=64))
+    return net
+
+
+def test_trained_box_net_follows_a_growing_target(blob_net: BoxNet) -> None:
+    """The reported box follows a square that grows by 2/3 better than the DCF's pyramid alone."""
     obs, gt = _growing_square()
     cfg = FusionConfig(mode="frames", box_authority=0.5)
     plain = _run(FusionTracker(cfg), obs, gt[0])
-    refined = _run(FusionTracker(cfg, box_net=net), obs, gt[0])
+    refined = _run(FusionTracker(cfg, box_net=blob_net), obs, gt[0])
     err_plain = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(plain[-10:], gt[-10:], strict=True)])
     err_refined = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(refined[-10:], gt[-10:], strict=True)])
     assert err_refined < err_plain
+
+
+def test_trained_box_net_recentres_an_offset_box(blob_net: BoxNet) -> None:
+    """Started with the reported box off the target's centre, the refinement brings it back."""
+    obs, gt = _growing_square(1)
+    still = [obs[0]] * 31
+    tracker = FusionTracker(FusionConfig(mode="frames"), box_net=blob_net)
+    tracker.initialize(still[0], gt[0])
+    assert tracker._state is not None
+    tracker._state.box_shift = (0.15, -0.15)
+    boxes = [tracker.update(o).box for o in still[1:]]
+    start = abs(0.15 * gt[0].w)
+    end = max(abs(boxes[-1].cx - gt[0].cx), abs(boxes[-1].cy - gt[0].cy))  # type: ignore[union-attr]
+    assert end < 0.5 * start
 
 
 def test_registry_gives_the_frame_trackers_the_box_net() -> None:

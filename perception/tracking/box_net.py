@@ -16,9 +16,10 @@ the target is in the search crop than in the template crop. A loose hand-drawn f
 stays as loose on later frames.
 
 Inputs are standardised per crop (:func:`box_input`), so a global gain or offset of the frame
-does not change the prediction (harsh light). ~100 k parameters, about 0.2 ms per call on one
-core. The tracker applies the size part only, with bounded authority
-(:class:`~perception.tracking.fusion.FusionConfig` ``box_*``).
+does not change the prediction (harsh light). ~100 k parameters, about 0.3 ms per call on one
+core. The tracker moves its reported box (not the DCF's window) towards the prediction, with
+bounded authority over size and centre (:class:`~perception.tracking.fusion.FusionConfig`
+``box_*``).
 """
 
 from __future__ import annotations

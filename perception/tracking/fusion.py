@@ -25,15 +25,17 @@ Per step (``update``):
 5. **Move** by the peak times the window/feature ratio; new size = window/(1 + padding), clipped to
    ``[max(0.2·init, 4), min(image, 5·init)]`` (per axis, with the axes the right way round:
    the reference swapped them, §1.1).
-6. **Box size** (optional, a :class:`~perception.tracking.box_net.BoxNet` given): the reported box
-   keeps the DCF's centre; its size is the DCF's size times a per-axis factor ``exp(o)`` that the
-   box net moves towards its estimate (``box_rate`` of the predicted log ratio, at most
-   ``box_max_step``) and that is bounded by ``|o| ≤ box_authority``. It runs on the updates that
+6. **Box refinement** (optional, a :class:`~perception.tracking.box_net.BoxNet` given): the
+   reported box is the DCF's box with a per-axis size factor ``exp(o)`` and a centre offset
+   ``s`` (in units of the reported box) that the box net moves towards its estimate
+   (``box_rate`` of the prediction, at most ``box_max_step`` / ``box_max_shift`` per refinement),
+   bounded by ``|o| ≤ box_authority`` and ``|s| ≤ box_centre_authority``. It runs on the updates that
    search the scale pyramid (every ``scale_interval``-th, and after a low-confidence step), so
    the sizes are revisited together and the other updates pay nothing (~0.6 ms on one core).
    The net compares the first frame's crop around the initial box with the current crop around
-   the reported box. The DCF's own window is left alone: feeding the refined size back into the
-   search (tried) cost hdr-val AUC, because the response then moves with every size correction.
+   the reported box, so it also undoes the DCF's slow drift onto a part of the target (1-3 px on
+   the hdr-val cars). The DCF's own window is left alone: feeding the refined size or centre back
+   into the search (tried) gained nothing or cost hdr-val AUC.
 7. **Model update** (eq. 15, linear interpolation with ``interp``): the best search crop's
    spectrum is re-centred on the new position with the shift theorem and used as the new
    template, so no 4th forward pass is needed (TRACKING.md §5 lever 3). Low-confidence steps do
@@ -168,12 +170,19 @@ class FusionConfig:
     that sees nothing (a black frame, no events) does not drown the other. Measured on hdr-dev
     with the random init: 0.362 mean AUC against 0.250 for ``features`` (docs/TRACKER.md)."""
     box_refine: bool = True
-    """Refine the reported box size with the box net, when the tracker is given one (module
+    """Refine the reported box with the box net, when the tracker is given one (module
     docstring, step 6). ``False`` reports the DCF's box."""
     box_rate: float = 0.6
     """Fraction of the box net's predicted log size ratio applied per refinement."""
     box_max_step: float = 0.1
     """Largest change of the log size factor in one refinement (per axis)."""
+    box_max_shift: float = 0.05
+    """Largest change of the centre offset in one refinement (per axis, in units of the box)."""
+    box_centre_authority: float = 0.2
+    """Bound on ``|reported centre - DCF centre|`` per axis, in units of the reported box. hdr-val
+    AUC gain over the size refinement alone / real clips (0.612 with size only): 0.1: +0.032 ±
+    0.006 / 0.620; 0.15: +0.041 ± 0.008 / 0.615; 0.25: +0.049 ± 0.010 / 0.609; 0.2 is the largest
+    that costs nothing on the real clips (0.612; docs/TRACKER.md, session 5)."""
     box_authority: float = 0.1
     """Bound on ``|log(reported size / DCF size)|`` per axis: the net, trained on simulated boxes
     only, may move the box by at most ``exp(±0.1)`` ≈ ±10 % from what the DCF says. More authority
@@ -203,8 +212,9 @@ class FusionConfig:
             raise ValueError(f"update_ratio must be in [0, 1), got {self.update_ratio}")
         if not self.min_window_px >= 0.0:
             raise ValueError(f"min_window_px must be >= 0, got {self.min_window_px}")
-        if not (0.0 < self.box_rate <= 1.0 and self.box_max_step > 0.0 and self.box_authority >= 0.0):
-            raise ValueError(f"bad box_rate/box_max_step/box_authority in {self}")
+        if not (0.0 < self.box_rate <= 1.0 and self.box_max_step > 0.0 and self.box_max_shift > 0.0
+                and self.box_authority >= 0.0 and self.box_centre_authority >= 0.0):
+            raise ValueError(f"bad box_* refinement settings in {self}")
         if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0 or self.aspect_step < 1.0:
             raise ValueError(f"bad scale/padding settings in {self}")
 
@@ -240,11 +250,14 @@ class _State:
     """Gray crop of the first frame around the initial box (box net input), if refining."""
     box_log: tuple[float, float] = (0.0, 0.0)
     """log(reported size / DCF size) per axis (module docstring, step 6)."""
+    box_shift: tuple[float, float] = (0.0, 0.0)
+    """(reported centre - DCF centre) / reported size per axis (module docstring, step 6)."""
 
     def box(self) -> BoxPx:
-        """The reported box: the DCF's centre, the refined size."""
+        """The reported box: the DCF's box, refined."""
         w, h = self.w * math.exp(self.box_log[0]), self.h * math.exp(self.box_log[1])
-        return BoxPx(self.cx - w / 2.0, self.cy - h / 2.0, w, h)
+        cx, cy = self.cx + self.box_shift[0] * w, self.cy + self.box_shift[1] * h
+        return BoxPx(cx - w / 2.0, cy - h / 2.0, w, h)
 
     def confident(self, branch: _Branch, peak: float, ratio: float) -> bool:
         """The high-confidence update test (``FusionConfig.update_ratio``) for one branch."""
@@ -290,7 +303,7 @@ class FusionTracker:
     trained one to track with learned features. A given net is only read, under
     ``torch.inference_mode`` (its train/eval flag is left alone: the net has no dropout or
     batch-norm, so both modes compute the same features). ``box_net`` (optional) refines the
-    reported box size on frames (module docstring, step 6; off with ``config.box_refine = False``).
+    reported box on frames (module docstring, step 6; off with ``config.box_refine = False``).
     """
 
     def __init__(self, config: FusionConfig | None = None, net: FusionNet | None = None,
@@ -438,19 +451,27 @@ class FusionTracker:
         return crop
 
     def _refine_box(self, st: _State, image: npt.NDArray[np.uint8] | None) -> None:
-        """Move the size factor towards the box net's estimate (module docstring, step 6)."""
+        """Move the size factor and the centre offset towards the box net's estimate (module
+        docstring, step 6)."""
         if self.box_net is None or st.template is None or image is None:
             return
         cfg = self.config
         pred = self.box_net(box_input(st.template, self._box_crop(image, st.box())))[0].tolist()
-        limits = (st.min_wh, st.max_wh)
-        out = []
-        for axis, (size, log_now, p) in enumerate(zip((st.w, st.h), st.box_log, pred[2:], strict=True)):
-            step = min(max(cfg.box_rate * p, -cfg.box_max_step), cfg.box_max_step)
-            lo = max(-cfg.box_authority, math.log(limits[0][axis] / size))
-            hi = min(cfg.box_authority, math.log(limits[1][axis] / size))
-            out.append(min(max(log_now + step, lo), max(lo, hi)))
-        st.box_log = (out[0], out[1])
+
+        def moved(now: float, p: float, max_step: float, lo: float, hi: float) -> float:
+            step = min(max(cfg.box_rate * p, -max_step), max_step)
+            return min(max(now + step, lo), max(lo, hi))
+
+        a = cfg.box_authority
+        st.box_log = (
+            moved(st.box_log[0], pred[2], cfg.box_max_step, max(-a, math.log(st.min_wh[0] / st.w)),
+                  min(a, math.log(st.max_wh[0] / st.w))),
+            moved(st.box_log[1], pred[3], cfg.box_max_step, max(-a, math.log(st.min_wh[1] / st.h)),
+                  min(a, math.log(st.max_wh[1] / st.h))),
+        )
+        c = cfg.box_centre_authority
+        st.box_shift = (moved(st.box_shift[0], pred[0], cfg.box_max_shift, -c, c),
+                        moved(st.box_shift[1], pred[1], cfg.box_max_shift, -c, c))
 
     def _windows(self, st: _State, levels: list[tuple[float, float]]) -> list[Window]:
         pad = 1.0 + self.config.padding

@@ -160,14 +160,13 @@ class _Stream:
 
 def _fusion_factory(cfg: BenchConfig, mode: TrackerMode) -> Callable[[], Tracker]:
     """The registry's configuration of each mode (``combined`` = ``fusion``: response-level fusion)
-    with the shipped trained net and, for the modes with frames, the shipped box net."""
+    with the shipped trained net and box net (which ``events`` mode does not use)."""
     from flightsvc.trackers import shipped_box_net, shipped_net
 
     fusion = FusionConfig(mode=mode, crop_px=cfg.crop_px, scale_schedule=cfg.scale_schedule,
                           scale_interval=cfg.scale_interval,
                           fusion="responses" if mode == "combined" else "features")
-    return lambda: FusionTracker(fusion, net=shipped_net(),
-                                 box_net=shipped_box_net() if mode != "events" else None)
+    return lambda: FusionTracker(fusion, net=shipped_net(), box_net=shipped_box_net())
 
 
 def _opencv_factory(kind: str) -> Callable[[], Tracker]:

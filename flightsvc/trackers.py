@@ -8,9 +8,8 @@ parses bytes). If that file is missing they fall back to the random init with a 
 present but corrupt file is an error. ``fusion``, ``fusion-star`` and ``frames`` also refine the
 reported box (size and centre) with the shipped box net (``weights/boxnet_v1.npz``,
 :mod:`perception.tracking.box_net`; without it they report the DCF's box, with a warning;
-``box_refine=false`` turns it off). The
-``*-random`` entries are the same feature net with its seeded random init and no box net, kept
-for the trained-vs-random comparison.
+``box_refine=false`` turns it off). The ``*-random`` entries are the same feature net with its
+seeded random init and no box net, kept for the trained-vs-random comparison.
 """
 
 from __future__ import annotations
@@ -67,7 +66,7 @@ def shipped_box_net() -> BoxNet | None:
     from perception.tracking.box_net import BoxNet
     from perception.tracking.weights import loads_weights
 
-    data = _shipped_bytes(SHIPPED_BOX_WEIGHTS, "reporting the DCF's box size")
+    data = _shipped_bytes(SHIPPED_BOX_WEIGHTS, "reporting the DCF's box")
     return None if data is None else loads_weights(data, BoxNet).net
 
 
@@ -87,7 +86,7 @@ def _fusion(mode: str, *, trained: bool, **preset: object) -> Callable[..., Trac
         config = FusionConfig(mode=mode, **{**preset, **options})  # type: ignore[arg-type]
         if not trained:
             return FusionTracker(config)
-        box_net = shipped_box_net() if config.box_refine and mode != "events" else None
+        box_net = shipped_box_net() if config.box_refine else None  # the tracker drops it in events mode
         return FusionTracker(config, net=shipped_net(), box_net=box_net)
 
     return build

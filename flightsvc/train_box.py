@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
+    from perception.tracking.box_net import BoxNetConfig
     from sim.scene import SceneSpec
 
 __all__ = [
@@ -121,9 +122,8 @@ def _render_gray(spec: SceneSpec, min_box_px: float) -> BoxSequence:
     if frames.ndim == 4:
         frames = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames])
     boxes = np.asarray(seq.boxes, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        ok = seq.visible.astype(bool) & ~np.isnan(boxes).any(axis=1)
-        ok &= (boxes[:, 2] >= min_box_px) & (boxes[:, 3] >= min_box_px)
+    ok = seq.visible.astype(bool) & ~np.isnan(boxes).any(axis=1)
+    ok &= (boxes[:, 2] >= min_box_px) & (boxes[:, 3] >= min_box_px)
     return BoxSequence(frames, boxes, np.flatnonzero(ok))
 
 
@@ -142,31 +142,28 @@ def render_box_sequences(specs: Sequence[SceneSpec], config: BoxTrainConfig,
 
 def _jitter(rng: np.random.Generator, r: float) -> npt.NDArray[np.float64]:
     """Per-axis log factors: a common ``U(±r)`` plus a per-axis ``U(±r/2)``."""
-    if r == 0:
-        return np.zeros(2)
     return rng.uniform(-r, r) + rng.uniform(-r / 2.0, r / 2.0, size=2)
 
 
 def sample_box_batch(
     seqs: Sequence[BoxSequence], n: int, rng: np.random.Generator, config: BoxTrainConfig,
-    crop_px: int, context: float,
+    net_config: BoxNetConfig,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """``n`` (template, search) gray crop pairs ``(n, 2, S, S)`` (not yet standardised) and their
-    labels ``(n, 4)`` (module docstring, step 2)."""
-    import cv2
-
-    from perception.events._voxel import patch_affine
+    labels ``(n, 4)`` (module docstring, step 2); crops by the tracker's
+    :func:`~perception.tracking.fusion.box_crop`."""
+    from perception.tracking.fusion import box_crop
+    from perception.types import BoxPx
 
     pool = [s for s in seqs if s.usable.size >= 2]
     if not pool:
         raise ValueError("no training sequence has two usable frames")
 
     def crop(img: npt.NDArray[np.uint8], cx: float, cy: float, w: float, h: float) -> npt.NDArray[np.float32]:
-        win = (cx - w * context / 2.0, cy - h * context / 2.0, w * context, h * context)
-        return cv2.warpAffine(img, patch_affine(win, crop_px), (crop_px, crop_px), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        return box_crop(img, BoxPx(cx - w / 2.0, cy - h / 2.0, w, h), net_config)
 
-    x = np.empty((n, 2, crop_px, crop_px), dtype=np.float32)
+    s = net_config.crop_px
+    x = np.empty((n, 2, s, s), dtype=np.float32)
     y = np.empty((n, 4), dtype=np.float32)
     for i in range(n):
         seq = pool[int(rng.integers(len(pool)))]
@@ -178,7 +175,7 @@ def sample_box_batch(
         u = _jitter(rng, config.template_jitter)
         v = _jitter(rng, config.size_jitter)
         sw, sh = max(gw * math.exp(-v[0]), 3.0), max(gh * math.exp(-v[1]), 3.0)
-        d = np.clip(rng.normal(0.0, config.pos_sd, size=2), -0.3, 0.3) if config.pos_sd > 0 else np.zeros(2)
+        d = np.clip(rng.normal(0.0, config.pos_sd, size=2), -0.3, 0.3)
         gcx, gcy = gx + gw / 2.0, gy + gh / 2.0
         scx, scy = gcx - float(d[0]) * sw, gcy - float(d[1]) * sh
         tpl = crop(seq.frames[k0], x0 + w0 / 2.0, y0 + h0 / 2.0, w0 * math.exp(u[0]), h0 * math.exp(u[1]))
@@ -209,9 +206,8 @@ def fit_box_net(
 
     torch.set_num_threads(1)
     net = BoxNet(seed=config.seed)
-    crop, context = net.config.crop_px, net.config.context
     vx, vy = sample_box_batch(val, config.val_samples, np.random.default_rng([config.seed, 4]), config,
-                              crop, context)
+                              net.config)
     val_x, val_y = box_input(vx[:, 0], vx[:, 1]), torch.from_numpy(vy)
     rng = np.random.default_rng([config.seed, 3])
     opt = torch.optim.Adam(net.parameters(), lr=config.lr_max / 25.0)
@@ -226,7 +222,7 @@ def fit_box_net(
 
     t0 = time.monotonic()
     for step in range(config.steps):
-        x, y = sample_box_batch(train, config.batch_size, rng, config, crop, context)
+        x, y = sample_box_batch(train, config.batch_size, rng, config, net.config)
         loss = loss_fn(net(box_input(x[:, 0], x[:, 1])), torch.from_numpy(y))
         opt.zero_grad()
         loss.backward()

@@ -88,7 +88,7 @@ def test_box_input_standardises_each_crop_and_leaves_inputs_alone() -> None:
 # ------------------------------------------------------------------ training data
 def test_labels_are_zero_without_jitter() -> None:
     cfg = BoxTrainConfig(template_jitter=0.0, size_jitter=0.0, pos_sd=0.0)
-    _, y = sample_box_batch([_blob_sequence(0)], 16, np.random.default_rng(0), cfg, S, CTX)
+    _, y = sample_box_batch([_blob_sequence(0)], 16, np.random.default_rng(0), cfg, BoxNetConfig())
     assert np.allclose(y, 0.0)
 
 
@@ -96,7 +96,8 @@ def test_size_labels_match_the_target_extent_in_the_crops() -> None:
     """log(target extent in the search crop / expected extent) equals the label, and the template
     jitter shows up in the template crop the same way."""
     cfg = BoxTrainConfig(template_jitter=0.0, size_jitter=0.4, pos_sd=0.0)
-    x, y = sample_box_batch([_blob_sequence(1), _blob_sequence(2)], 32, np.random.default_rng(1), cfg, S, CTX)
+    seqs = [_blob_sequence(1), _blob_sequence(2)]
+    x, y = sample_box_batch(seqs, 32, np.random.default_rng(1), cfg, BoxNetConfig())
     measured = []
     for crop in x[:, 1]:
         w, h = _extent(crop)
@@ -110,7 +111,7 @@ def test_template_jitter_enters_the_label() -> None:
     """With only the template jittered, the label is the template's own log scale factor, which
     shrinks or grows the target in the template crop accordingly."""
     cfg = BoxTrainConfig(template_jitter=0.3, size_jitter=0.0, pos_sd=0.0)
-    x, y = sample_box_batch([_blob_sequence(3)], 32, np.random.default_rng(2), cfg, S, CTX)
+    x, y = sample_box_batch([_blob_sequence(3)], 32, np.random.default_rng(2), cfg, BoxNetConfig())
     tpl_scale = []
     for crop in x[:, 0]:
         w, h = _extent(crop)
@@ -123,8 +124,8 @@ def test_template_jitter_enters_the_label() -> None:
 def test_sampling_is_seeded() -> None:
     cfg = BoxTrainConfig()
     seqs = [_blob_sequence(4)]
-    a = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, S, CTX)
-    b = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, S, CTX)
+    a = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, BoxNetConfig())
+    b = sample_box_batch(seqs, 8, np.random.default_rng(5), cfg, BoxNetConfig())
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
@@ -281,7 +282,8 @@ def test_registry_gives_the_frame_trackers_the_box_net() -> None:
         pytest.skip("no shipped box net")
     for name in ("fusion", "frames", "fusion-star"):
         assert make_tracker(name).box_net is not None  # type: ignore[attr-defined]
-    assert make_tracker("events").box_net is None  # type: ignore[attr-defined]
+    assert make_tracker("events").box_net is None  # type: ignore[attr-defined]  (it reads no frames)
+    assert FusionTracker(FusionConfig(mode="events"), box_net=BoxNet()).box_net is None
     assert make_tracker("fusion-random").box_net is None  # type: ignore[attr-defined]
     assert make_tracker("fusion:box_refine=false").box_net is None  # type: ignore[attr-defined]
 

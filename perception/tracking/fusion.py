@@ -71,7 +71,7 @@ import torch
 
 from perception.events import EventPacket
 from perception.events._voxel import DEFAULT_NUM_BINS, patch_affine, voxel_patch
-from perception.tracking.box_net import BoxNet, box_input
+from perception.tracking.box_net import BoxNet, BoxNetConfig, box_input
 from perception.tracking.dcf import (
     DEFAULT_LAMBDA,
     cosine_window,
@@ -89,6 +89,7 @@ __all__ = [
     "FusionConfig",
     "FusionTracker",
     "TrackerMode",
+    "box_crop",
     "crop_frame",
 ]
 
@@ -287,6 +288,15 @@ def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: in
     return out
 
 
+def box_crop(image: npt.NDArray[np.uint8], box: BoxPx, config: BoxNetConfig) -> npt.NDArray[np.float32]:
+    """The box net's gray crop of ``image`` around ``box`` (``config.context`` times the box per
+    axis, ``config.crop_px`` square); the tracker and the training data both use it."""
+    c = config.context
+    win = (box.cx - box.w * c / 2.0, box.cy - box.h * c / 2.0, box.w * c, box.h * c)
+    crop: npt.NDArray[np.float32] = crop_frame(image, [win], config.crop_px)[0, 0]
+    return crop
+
+
 def _image_size(image: npt.NDArray[np.uint8] | None, events: EventPacket | None) -> tuple[int, int]:
     """``(width, height)`` of the frame, else of the event sensor."""
     if image is not None:
@@ -303,7 +313,8 @@ class FusionTracker:
     trained one to track with learned features. A given net is only read, under
     ``torch.inference_mode`` (its train/eval flag is left alone: the net has no dropout or
     batch-norm, so both modes compute the same features). ``box_net`` (optional) refines the
-    reported box on frames (module docstring, step 6; off with ``config.box_refine = False``).
+    reported box on frames (module docstring, step 6; off with ``config.box_refine = False`` and in
+    ``events`` mode).
     """
 
     def __init__(self, config: FusionConfig | None = None, net: FusionNet | None = None,
@@ -315,7 +326,7 @@ class FusionTracker:
         if net.config.num_bins != cfg.num_bins:
             raise ValueError("net and config disagree on num_bins")
         self.net = net
-        self.box_net = box_net if cfg.box_refine else None
+        self.box_net = box_net if cfg.box_refine and cfg.mode != "events" else None  # it reads frames
         self.name = "fusion-" + cfg.mode.replace("*", "-star")
         stride = self.net.config.stride
         if cfg.crop_px % (4 * stride):
@@ -441,22 +452,14 @@ class FusionTracker:
         angle = self._ky * dy + self._kx * dx
         return torch.polar(self._ones, angle).to(torch.complex64)
 
-    def _box_crop(self, image: npt.NDArray[np.uint8], box: BoxPx) -> npt.NDArray[np.float32]:
-        """Gray crop around ``box`` (times the box net's context) for the box net."""
-        assert self.box_net is not None
-        bc = self.box_net.config
-        win = (box.cx - box.w * bc.context / 2.0, box.cy - box.h * bc.context / 2.0,
-               box.w * bc.context, box.h * bc.context)
-        crop: npt.NDArray[np.float32] = crop_frame(image, [win], bc.crop_px)[0, 0]
-        return crop
-
     def _refine_box(self, st: _State, image: npt.NDArray[np.uint8] | None) -> None:
         """Move the size factor and the centre offset towards the box net's estimate (module
         docstring, step 6)."""
         if self.box_net is None or st.template is None or image is None:
             return
         cfg = self.config
-        pred = self.box_net(box_input(st.template, self._box_crop(image, st.box())))[0].tolist()
+        search = box_crop(image, st.box(), self.box_net.config)
+        pred = self.box_net(box_input(st.template, search))[0].tolist()
 
         def moved(now: float, p: float, max_step: float, lo: float, hi: float) -> float:
             step = min(max(cfg.box_rate * p, -max_step), max_step)
@@ -531,7 +534,7 @@ class FusionTracker:
             spectra = self._features(image, events, self._windows(st, [(1.0, 1.0)]))
             self._learn(st, spectra, 0, (0.0, 0.0), 1.0)
         if self.box_net is not None and image is not None:
-            st.template = self._box_crop(image, box)
+            st.template = box_crop(image, box, self.box_net.config)
         self._state = st
         self.confidence = Confidence(peak=1.0, psr=math.inf)
 

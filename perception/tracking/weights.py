@@ -70,16 +70,12 @@ def _state_arrays(net: torch.nn.Module) -> dict[str, npt.NDArray[np.float32]]:
     return {k: v.detach().cpu().to(torch.float32).numpy().copy() for k, v in net.state_dict().items()}
 
 
-def _config_dict(config: NetConfig | BoxNetConfig) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
-
-
 def dumps_weights(net: FusionNet | BoxNet, provenance: Mapping[str, Any]) -> bytes:
     """The weights file for ``net`` as bytes; ``provenance`` must be JSON-serialisable."""
     arrays = _state_arrays(net)
     meta = {
         "format": BOX_FORMAT if isinstance(net, BoxNet) else FORMAT,
-        "net_config": _config_dict(net.config),
+        "net_config": dataclasses.asdict(net.config),  # tuples become JSON lists
         "sha256": _digest(arrays),
         "provenance": dict(provenance),
     }

@@ -214,6 +214,34 @@ def _growing_square(n: int = 30) -> tuple[list[Observation], list[BoxPx]]:
     return obs, boxes
 
 
+def _turning_rectangle(n: int = 40) -> tuple[list[Observation], list[BoxPx]]:
+    """A bright rectangle that goes from 22x11 to 11x22 px at constant area (a car turning)."""
+    rng = np.random.default_rng(8)
+    bg = rng.normal(50, 8, size=(120, 160))
+    obs, boxes = [], []
+    for k in range(n):
+        a = math.log(2.0) * (0.5 - k / (n - 1))
+        w, h = round(15.6 * math.exp(a)), round(15.6 * math.exp(-a))
+        x0, y0 = round(80 - w / 2), round(60 - h / 2)
+        img = bg.copy()
+        img[y0:y0 + h, x0:x0 + w] = 210
+        frame = Frame(t_us=k * 33_333, image=np.clip(img, 0, 255).astype(np.uint8), modality=Modality.GRAY)
+        obs.append(Observation(t_us=k * 33_333, frame=frame))
+        boxes.append(BoxPx(x0, y0, w, h))
+    return obs, boxes
+
+
+def _aspect_error(boxes: list[BoxPx], gt: list[BoxPx]) -> float:
+    return float(np.mean([abs(math.log(b.w / b.h) - math.log(g.w / g.h)) for b, g in zip(boxes, gt, strict=True)]))
+
+
+class _WiderNet(BoxNet):
+    """A box net blind to what it sees: it always says "wider", like a net out of its domain."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tensor([[0.0, 0.0, 0.3, -0.3]]).expand(x.shape[0], 4)
+
+
 def _run(tracker: FusionTracker, obs: list[Observation], init: BoxPx) -> list[BoxPx]:
     tracker.initialize(obs[0], init)
     out = [init]
@@ -229,9 +257,10 @@ def test_box_net_stays_within_its_authority() -> None:
     cfg = FusionConfig(mode="frames")
     plain = _run(FusionTracker(cfg), obs, gt[0])
     refined = _run(FusionTracker(cfg, box_net=BoxNet(seed=0).eval()), obs, gt[0])
-    bound = math.exp(cfg.box_authority) + 1e-9
     for a, b in zip(plain, refined, strict=True):
-        assert 1 / bound <= b.w / a.w <= bound and 1 / bound <= b.h / a.h <= bound
+        ow, oh = math.log(b.w / a.w), math.log(b.h / a.h)
+        assert abs(ow + oh) / 2 <= cfg.box_authority + 1e-9
+        assert abs(ow - oh) / 2 <= cfg.box_aspect_authority + 1e-9
         assert abs(b.cx - a.cx) <= cfg.box_centre_authority * b.w + 1e-9
         assert abs(b.cy - a.cy) <= cfg.box_centre_authority * b.h + 1e-9
     assert any(abs(b.w - a.w) > 1e-6 for a, b in zip(plain, refined, strict=True))
@@ -261,6 +290,31 @@ def test_trained_box_net_follows_a_growing_target(blob_net: BoxNet) -> None:
     err_plain = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(plain[-10:], gt[-10:], strict=True)])
     err_refined = np.mean([abs(math.log(b.w / g.w)) for b, g in zip(refined[-10:], gt[-10:], strict=True)])
     assert err_refined < err_plain
+
+
+def test_trained_box_net_follows_a_turning_target(blob_net: BoxNet) -> None:
+    """The DCF's pyramid keeps the first box's aspect; the box net turns the reported box with the
+    target, and its shape probe lets it (the blob net corrects aspect errors it is shown)."""
+    obs, gt = _turning_rectangle()
+    cfg = FusionConfig(mode="frames")
+    plain = _run(FusionTracker(cfg), obs, gt[0])
+    refined = _run(FusionTracker(cfg, box_net=blob_net), obs, gt[0])
+    assert _aspect_error(refined[-10:], gt[-10:]) < 0.5 * _aspect_error(plain[-10:], gt[-10:])
+
+
+def test_shape_probe_holds_the_aspect_of_a_net_that_does_not_see_the_shape() -> None:
+    """A net whose aspect answer does not depend on the crop fails the probe: the aspect stays the
+    DCF's. Without the probe the same net widens the box up to the aspect authority."""
+    obs, gt = _growing_square()
+    cfg = FusionConfig(mode="frames", box_centre_authority=0.0)
+    probed = _run(FusionTracker(cfg, box_net=_WiderNet().eval()), obs, gt[0])
+    plain = _run(FusionTracker(cfg), obs, gt[0])
+    for a, b in zip(plain, probed, strict=True):
+        assert b.w / b.h == pytest.approx(a.w / a.h)
+    blind = _run(FusionTracker(dataclasses.replace(cfg, box_aspect_probe=0.0), box_net=_WiderNet().eval()),
+                 obs, gt[0])
+    a, b = plain[-1], blind[-1]
+    assert (math.log(b.w / b.h) - math.log(a.w / a.h)) / 2 == pytest.approx(cfg.box_aspect_authority)
 
 
 def test_trained_box_net_recentres_an_offset_box(blob_net: BoxNet) -> None:

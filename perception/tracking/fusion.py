@@ -29,7 +29,10 @@ Per step (``update``):
    reported box is the DCF's box with a per-axis size factor ``exp(o)`` and a centre offset
    ``s`` (in units of the reported box) that the box net moves towards its estimate
    (``box_rate`` of the prediction, at most ``box_max_step`` / ``box_max_shift`` per refinement),
-   bounded by ``|o| ≤ box_authority`` and ``|s| ≤ box_centre_authority``. It runs on the updates that
+   bounded by ``|o_w + o_h| / 2 ≤ box_authority`` (size), ``|o_w - o_h| / 2 ≤
+   box_aspect_authority`` (aspect) and ``|s| ≤ box_centre_authority``. The aspect moves only
+   while two probe crops (the box made ``box_aspect_probe`` wider and taller) show that the net
+   corrects an aspect error (``box_aspect_gain``), i.e. that it sees the target's outline. It runs on the updates that
    search the scale pyramid (every ``scale_interval``-th, and after a low-confidence step), so
    the sizes are revisited together and the other updates pay nothing (~0.6 ms on one core).
    The net compares the first frame's crop around the initial box with the current crop around
@@ -185,8 +188,9 @@ class FusionConfig:
     0.006 / 0.620; 0.15: +0.041 ± 0.008 / 0.615; 0.25: +0.049 ± 0.010 / 0.609; 0.2 is the largest
     that costs nothing on the real clips (0.612; docs/TRACKER.md, session 5)."""
     box_authority: float = 0.1
-    """Bound on ``|log(reported size / DCF size)|`` per axis: the net, trained on simulated boxes
-    only, may move the box by at most ``exp(±0.1)`` ≈ ±10 % from what the DCF says. More authority
+    """Bound on the size correction ``|o_w + o_h| / 2`` (``o`` = log(reported / DCF) per axis; up
+    to session 5 it bounded each axis): the net, trained on simulated boxes
+    only, may scale the box by at most ``exp(±0.1)`` ≈ ±10 % from what the DCF says. More authority
     gains more on the simulated hdr-val but loses on real footage (the Anti-UAV boxes are drawn
     looser than the drone's blob, and the net has never seen a real street). Shipped box net,
     hdr-val AUC gain / real clips (OTB Crossing + 4 Anti-UAV, 0.612 without the net), refining on
@@ -194,6 +198,25 @@ class FusionConfig:
     +0.025 ± 0.008 / 0.560; unbounded: +0.029 ± 0.013 / 0.524 (docs/TRACKER.md, session 5). 0.1 is
     the largest that costs nothing on the real clips; with the shipped schedule (scale-search
     updates, rate 0.6) it gives +0.015 ± 0.004 on hdr-val and 0.612 on the real clips."""
+    box_aspect_authority: float = 0.5
+    """Bound on the aspect correction ``|a|``, ``a = (o_w - o_h) / 2`` (half the log change of
+    ``w/h`` against the DCF's box; ``box_authority`` bounds the size part ``(o_w + o_h) / 2``).
+    The DCF's pyramid keeps the first box's aspect, and a turning car's box does not (hdr-val
+    val2-01: median log error of w -0.59, h +0.44). hdr-val AUC gain over the session-5 box
+    (per-axis ±0.1) / real clips: 0.1: +0.006 ± 0.002 / 0.630; 0.3: +0.025 ± 0.007 / 0.620;
+    0.5: +0.032 ± 0.011 / 0.613; 0.7: +0.033 ± 0.011 / — without the shape probe
+    (``box_aspect_gain``), which keeps 0.5 at +0.033 ± 0.011 / 0.629 (docs/TRACKER.md, session 6)."""
+    box_aspect_probe: float = 0.2
+    """Aspect perturbation (half log units, ±) of the two extra box-net crops that measure how
+    strongly the net corrects an aspect error at the current box (0: no probe, every aspect
+    prediction is applied)."""
+    box_aspect_gain: float = 0.3
+    """Least measured correction per unit aspect error (``(a(-probe) - a(+probe)) / (2·probe)``
+    from the probe crops) for the net's aspect estimate to be applied; below it the aspect holds.
+    A net that sees the target's outline corrects most of an error (the simulated cars: median
+    0.6-0.95; the Anti-UAV drones 0.5-0.8); one that does not barely reacts (OTB Crossing, a
+    street-level pedestrian the net never saw: median 0.21, and without the probe its box widened
+    to log aspect +0.7 against the truth's +0.2, AUC 0.65 → 0.58)."""
     num_bins: int = DEFAULT_NUM_BINS
     seed: int = 0
     """Seed of the random init when no trained net is given."""
@@ -214,7 +237,8 @@ class FusionConfig:
         if not self.min_window_px >= 0.0:
             raise ValueError(f"min_window_px must be >= 0, got {self.min_window_px}")
         if not (0.0 < self.box_rate <= 1.0 and self.box_max_step > 0.0 and self.box_max_shift > 0.0
-                and self.box_authority >= 0.0 and self.box_centre_authority >= 0.0):
+                and self.box_authority >= 0.0 and self.box_centre_authority >= 0.0
+                and self.box_aspect_authority >= 0.0 and self.box_aspect_probe >= 0.0):
             raise ValueError(f"bad box_* refinement settings in {self}")
         if self.scale_interval < 1 or self.padding < 0 or self.scale_step < 1.0 or self.aspect_step < 1.0:
             raise ValueError(f"bad scale/padding settings in {self}")
@@ -295,6 +319,17 @@ def box_crop(image: npt.NDArray[np.uint8], box: BoxPx, config: BoxNetConfig) -> 
     win = (box.cx - box.w * c / 2.0, box.cy - box.h * c / 2.0, box.w * c, box.h * c)
     crop: npt.NDArray[np.float32] = crop_frame(image, [win], config.crop_px)[0, 0]
     return crop
+
+
+def _clip(value: float, lo: float, hi: float) -> float:
+    """``value`` limited to ``[lo, max(lo, hi)]``."""
+    return min(max(value, lo), max(lo, hi))
+
+
+def _with_aspect(box: BoxPx, a: float) -> BoxPx:
+    """``box`` with its width times ``e^a`` and its height times ``e^-a`` (same centre and area)."""
+    w, h = box.w * math.exp(a), box.h * math.exp(-a)
+    return BoxPx(box.cx - w / 2.0, box.cy - h / 2.0, w, h)
 
 
 def _image_size(image: npt.NDArray[np.uint8] | None, events: EventPacket | None) -> tuple[int, int]:
@@ -453,28 +488,31 @@ class FusionTracker:
         return torch.polar(self._ones, angle).to(torch.complex64)
 
     def _refine_box(self, st: _State, image: npt.NDArray[np.uint8] | None) -> None:
-        """Move the size factor and the centre offset towards the box net's estimate (module
+        """Move the size, aspect and centre corrections towards the box net's estimate (module
         docstring, step 6)."""
         if self.box_net is None or st.template is None or image is None:
             return
         cfg = self.config
-        search = box_crop(image, st.box(), self.box_net.config)
-        pred = self.box_net(box_input(st.template, search))[0].tolist()
-
-        def moved(now: float, p: float, max_step: float, lo: float, hi: float) -> float:
-            step = min(max(cfg.box_rate * p, -max_step), max_step)
-            return min(max(now + step, lo), max(lo, hi))
-
-        a = cfg.box_authority
-        st.box_log = (
-            moved(st.box_log[0], pred[2], cfg.box_max_step, max(-a, math.log(st.min_wh[0] / st.w)),
-                  min(a, math.log(st.max_wh[0] / st.w))),
-            moved(st.box_log[1], pred[3], cfg.box_max_step, max(-a, math.log(st.min_wh[1] / st.h)),
-                  min(a, math.log(st.max_wh[1] / st.h))),
-        )
-        c = cfg.box_centre_authority
-        st.box_shift = (moved(st.box_shift[0], pred[0], cfg.box_max_shift, -c, c),
-                        moved(st.box_shift[1], pred[1], cfg.box_max_shift, -c, c))
+        box = st.box()
+        probe = cfg.box_aspect_probe
+        boxes = [box] + ([_with_aspect(box, -probe), _with_aspect(box, probe)] if probe > 0.0 else [])
+        out = self.box_net(box_input(st.template, np.stack([box_crop(image, b, self.box_net.config)
+                                                            for b in boxes])))
+        dx, dy, dw, dh = out[0].tolist()
+        step = cfg.box_max_step
+        ow = st.box_log[0] + _clip(cfg.box_rate * dw, -step, step)
+        oh = st.box_log[1] + _clip(cfg.box_rate * dh, -step, step)
+        size = _clip((ow + oh) / 2.0, -cfg.box_authority, cfg.box_authority)
+        aspect = _clip((ow - oh) / 2.0, -cfg.box_aspect_authority, cfg.box_aspect_authority)
+        if probe > 0.0:
+            wider, taller = ((out[1:, 2] - out[1:, 3]) / 2.0).tolist()
+            if (wider - taller) / (2.0 * probe) < cfg.box_aspect_gain:  # the net does not see the shape
+                aspect = (st.box_log[0] - st.box_log[1]) / 2.0
+        st.box_log = (_clip(size + aspect, math.log(st.min_wh[0] / st.w), math.log(st.max_wh[0] / st.w)),
+                      _clip(size - aspect, math.log(st.min_wh[1] / st.h), math.log(st.max_wh[1] / st.h)))
+        c, shift = cfg.box_centre_authority, cfg.box_max_shift
+        st.box_shift = (_clip(st.box_shift[0] + _clip(cfg.box_rate * dx, -shift, shift), -c, c),
+                        _clip(st.box_shift[1] + _clip(cfg.box_rate * dy, -shift, shift), -c, c))
 
     def _windows(self, st: _State, levels: list[tuple[float, float]]) -> list[Window]:
         pad = 1.0 + self.config.padding

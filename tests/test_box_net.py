@@ -232,7 +232,8 @@ def _turning_rectangle(n: int = 40) -> tuple[list[Observation], list[BoxPx]]:
 
 
 def _aspect_error(boxes: list[BoxPx], gt: list[BoxPx]) -> float:
-    return float(np.mean([abs(math.log(b.w / b.h) - math.log(g.w / g.h)) for b, g in zip(boxes, gt, strict=True)]))
+    pairs = zip(boxes, gt, strict=True)
+    return float(np.mean([abs(math.log(b.w / b.h) - math.log(g.w / g.h)) for b, g in pairs]))
 
 
 class _WiderNet(BoxNet):

@@ -32,9 +32,10 @@ Per step (``update``):
    bounded by ``|o_w + o_h| / 2 ≤ box_authority`` (size), ``|o_w - o_h| / 2 ≤
    box_aspect_authority`` (aspect) and ``|s| ≤ box_centre_authority``. The aspect moves only
    while two probe crops (the box made ``box_aspect_probe`` wider and taller) show that the net
-   corrects an aspect error (``box_aspect_gain``), i.e. that it sees the target's outline. It runs on the updates that
-   search the scale pyramid (every ``scale_interval``-th, and after a low-confidence step), so
-   the sizes are revisited together and the other updates pay nothing (~0.6 ms on one core).
+   corrects an aspect error (``box_aspect_gain``), i.e. that it sees the target's outline. It
+   runs on the updates that search the scale pyramid (every ``scale_interval``-th, and after a
+   low-confidence step), so the sizes are revisited together and the other updates pay nothing
+   (~0.9 ms on one core for the three crops and the net).
    The net compares the first frame's crop around the initial box with the current crop around
    the reported box, so it also undoes the DCF's slow drift onto a part of the target (1-3 px on
    the hdr-val cars). The DCF's own window is left alone: feeding the refined size or centre back

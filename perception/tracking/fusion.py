@@ -206,7 +206,7 @@ class FusionConfig:
     val2-01: median log error of w -0.59, h +0.44). hdr-val AUC gain over the session-5 box
     (per-axis ±0.1) / real clips: 0.1: +0.006 ± 0.002 / 0.630; 0.3: +0.025 ± 0.007 / 0.620;
     0.5: +0.032 ± 0.011 / 0.613; 0.7: +0.033 ± 0.011 / — without the shape probe
-    (``box_aspect_gain``), which keeps 0.5 at +0.033 ± 0.011 / 0.629 (docs/TRACKER.md, session 6)."""
+    (``box_aspect_gain``), which keeps 0.5 at +0.032 ± 0.011 / 0.629 (docs/TRACKER.md, session 6)."""
     box_aspect_probe: float = 0.2
     """Aspect perturbation (half log units, ±) of the two extra box-net crops that measure how
     strongly the net corrects an aspect error at the current box (0: no probe, every aspect
@@ -506,8 +506,8 @@ class FusionTracker:
         size = _clip((ow + oh) / 2.0, -cfg.box_authority, cfg.box_authority)
         aspect = _clip((ow - oh) / 2.0, -cfg.box_aspect_authority, cfg.box_aspect_authority)
         if probe > 0.0:
-            wider, taller = ((out[1:, 2] - out[1:, 3]) / 2.0).tolist()
-            if (wider - taller) / (2.0 * probe) < cfg.box_aspect_gain:  # the net does not see the shape
+            at_narrow, at_wide = ((out[1:, 2] - out[1:, 3]) / 2.0).tolist()  # each one's aspect answer
+            if (at_narrow - at_wide) / (2.0 * probe) < cfg.box_aspect_gain:  # it does not see the shape
                 aspect = (st.box_log[0] - st.box_log[1]) / 2.0
         st.box_log = (_clip(size + aspect, math.log(st.min_wh[0] / st.w), math.log(st.max_wh[0] / st.w)),
                       _clip(size - aspect, math.log(st.min_wh[1] / st.h), math.log(st.max_wh[1] / st.h)))

@@ -1,7 +1,9 @@
 """Named suites of scene specs (fixed seeds): ``smoke``, ``hdr-dev`` (eval), ``hdr-val`` (the
-hdr-dev scenarios at other seeds, for choosing settings) and ``hdr-train``.
+hdr-dev scenarios at other seeds, for choosing settings), ``hdr-check`` (the same scenarios at a
+third seed set, to check a choice made on hdr-val) and ``hdr-train``.
 
-``hdr-dev``, ``hdr-val`` and ``hdr-train`` use disjoint seed ranges (1..99, 101..299 and 1000+),
+``hdr-dev``, ``hdr-val`` + ``hdr-check`` and ``hdr-train`` use disjoint seed ranges (1..99,
+101..299 and 1000+),
 346x260 (DAVIS346-like) at 30 fps, 120 frames (4 s) per sequence.
 """
 
@@ -110,6 +112,12 @@ def _val() -> list[SceneSpec]:
     return _dev_like("val", 100) + _dev_like("val2", 200)
 
 
+def _check() -> list[SceneSpec]:
+    """A third seed set of the hdr-dev scenarios (251-266). Render it once a setting has been chosen
+    on hdr-val, to see whether the choice holds on seeds nobody looked at; never choose on it."""
+    return _dev_like("check", 250)
+
+
 def _train() -> list[SceneSpec]:
     tr = Split.TRAIN
     targets = [TargetKind.CAR, TargetKind.PERSON, TargetKind.QUADROTOR, TargetKind.CAR]
@@ -137,6 +145,7 @@ SUITES: dict[str, Callable[[], list[SceneSpec]]] = {
     "smoke": _smoke,
     "hdr-dev": _dev,
     "hdr-val": _val,
+    "hdr-check": _check,
     "hdr-train": _train,
 }
 """Suite name -> factory of its specs (built on demand; nothing is rendered here)."""

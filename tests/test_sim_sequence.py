@@ -97,22 +97,24 @@ def test_render_without_events_and_progress() -> None:
 
 
 def test_suites_are_well_formed() -> None:
-    assert set(SUITES) >= {"smoke", "hdr-dev", "hdr-val", "hdr-train"}
+    assert set(SUITES) >= {"smoke", "hdr-dev", "hdr-val", "hdr-check", "hdr-train"}
     dev, val, train = suite_specs("hdr-dev"), suite_specs("hdr-val"), suite_specs("hdr-train")
-    assert len(dev) >= 12 and len(train) >= 24 and len(val) == 2 * len(dev)
-    assert all(s.split is Split.EVAL for s in dev + val)
+    check = suite_specs("hdr-check")
+    assert len(dev) >= 12 and len(train) >= 24 and len(val) == 2 * len(dev) and len(check) == len(dev)
+    assert all(s.split is Split.EVAL for s in dev + val + check)
     assert all(s.split is Split.TRAIN for s in train)
-    seeds = [{s.seed for s in suite} for suite in (dev, val, train)]
+    seeds = [{s.seed for s in suite} for suite in (dev, val, check, train)]
     assert sum(map(len, seeds)) == len(set().union(*seeds))  # disjoint seed sets
-    # hdr-val repeats hdr-dev's scenarios (same settings but the seed and the name)
-    for d, v in zip(dev, val[:len(dev)], strict=True):
-        assert d.name.removeprefix("dev") == v.name.removeprefix("val")
-        assert d.illumination == v.illumination and d.target == v.target and d.modality == v.modality
+    # hdr-val and hdr-check repeat hdr-dev's scenarios (same settings but the seed and the name)
+    for d, v, c in zip(dev, val[:len(dev)], check, strict=True):
+        assert d.name.removeprefix("dev") == v.name.removeprefix("val") == c.name.removeprefix("check")
+        for o in (v, c):
+            assert (d.illumination, d.target, d.modality) == (o.illumination, o.target, o.modality)
     assert any(s.modality is Modality.IR for s in dev)
     assert len({s.illumination.program for s in dev}) >= 8
     assert len({s.target for s in dev}) >= 3
     assert all((s.width_px, s.height_px) == (346, 260) for s in dev)
-    names = [s.name for s in dev + val + train]
+    names = [s.name for s in dev + val + check + train]
     assert len(set(names)) == len(names)
     with pytest.raises(KeyError, match="known"):
         suite_specs("nope")

@@ -6,7 +6,7 @@ weights (``perception/tracking/weights/fusion_v2.npz``,
 read here — the ``flightsvc`` side does the file I/O, :mod:`perception.tracking.weights` only
 parses bytes). If that file is missing they fall back to the random init with a warning; a
 present but corrupt file is an error. ``fusion``, ``fusion-star`` and ``frames`` also refine the
-reported box (size and centre) with the shipped box net (``weights/boxnet_v1.npz``,
+reported box (size, aspect and centre) with the shipped box net (``weights/boxnet_v1.npz``,
 :mod:`perception.tracking.box_net`; without it they report the DCF's box, with a warning;
 ``box_refine=false`` turns it off). The ``*-random`` entries are the same feature net with its
 seeded random init and no box net, kept for the trained-vs-random comparison.

@@ -178,7 +178,8 @@ class FusionConfig:
     """Refine the reported box with the box net, when the tracker is given one (module
     docstring, step 6). ``False`` reports the DCF's box."""
     box_rate: float = 0.6
-    """Fraction of the box net's predicted log size ratio applied per refinement."""
+    """Fraction of the box net's predicted correction (log size per axis, centre) applied per
+    refinement."""
     box_max_step: float = 0.1
     """Largest change of the log size factor in one refinement (per axis)."""
     box_max_shift: float = 0.05

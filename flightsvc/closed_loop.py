@@ -27,10 +27,12 @@ import numpy as np
 from flightsvc.component import ComponentConfig, FlightService, FrameRecord, FrameSink
 from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.scenario import COMMAND_TIME_S, closed_loop_mock_config, closed_loop_spec
+from flightsvc.trackers import make_tracker
 from sim.mock_autopilot import Direction, Flavour, MockAutopilot, MockAutopilotRunner, Recorder
 
 if TYPE_CHECKING:
     from flightsvc.mqtt import MqttConfig, MqttStats
+    from perception.tracking import Tracker
 
 __all__ = ["ClosedLoopResult", "DuringFlight", "LoopMetrics", "loop_metrics", "run_closed_loop"]
 
@@ -135,12 +137,14 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
                           landing_target: bool = False, frame_sink: FrameSink | None = None,
                           events: bool = False, record_dir: Path | None = None,
                           mqtt: MqttConfig | None = None, during: DuringFlight | None = None,
+                          tracker_factory: Callable[[str], Tracker] = make_tracker,
                           ) -> ClosedLoopResult:
     """Fly ``duration_s`` of the closed-loop scenario; the track command goes out at 1.5 s.
     ``events`` simulates the event camera too (the fusion trackers use it); ``record_dir``
     records the flight; ``mqtt`` publishes tracks and health there (a broker that is down only
     shows in :attr:`ClosedLoopResult.mqtt`); ``during`` runs alongside the flight after the
-    command's ACK, and the flight's end waits for it (its failure fails the run)."""
+    command's ACK, and the flight's end waits for it (its failure fails the run);
+    ``tracker_factory`` builds the tracker from its name (tests wrap it, e.g. to slow it down)."""
     spec = closed_loop_spec(seed=seed)
     mock = MockAutopilot(closed_loop_mock_config(spec, flavour, offset_norm=offset_norm))
     port = _free_udp_port()
@@ -149,6 +153,7 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
                                         landing_target=landing_target),
                         SyntheticSource(spec=spec, events=events, realtime=True),
                         frame_sink=frame_sink, record_dir=record_dir, mqtt=mqtt,
+                        tracker_factory=tracker_factory,
                         record_info={"scene": spec.name, "seed": seed})
     ack: int | None = None
     ack_latency_ms = math.nan

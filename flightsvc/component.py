@@ -966,7 +966,8 @@ class FlightService:
         ex = (u - k.cx) / k.width
         ey = (v - k.cy) / k.height
         # A coasting box is held, not predicted: steering on it would chase a stale position.
-        self._send_gimbal(self.gimbal.step(ex, ey, now_us, state is MavTrackState.ACTIVE))
+        self._send_gimbal(self.gimbal.step(ex, ey, now_us, state is MavTrackState.ACTIVE,
+                                           target_size_norm=(box.w / k.width, box.h / k.height)))
         terrain = (self.config.terrain_alt_amsl_m if self.config.terrain_alt_amsl_m is not None
                    else self.geo_state.home_alt_amsl_m())
         if terrain is None:

@@ -67,7 +67,7 @@ from urllib.parse import urlsplit
 import aiomqtt
 
 from mav_bridge.camera import GeoStatusInput
-from perception.boxes import px_to_norm
+from perception.boxes import clip_px, px_to_norm
 from perception.types import BoxNorm, TrackResult
 
 __all__ = [
@@ -246,7 +246,9 @@ def encode_track(result: TrackResult, width: int, height: int,
     """
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
-    box = result.box
+    # Clipped to the image, as the MAVLink tracking status reports it: a tracker's box may reach
+    # past the edge while the target leaves the view, and box_norm is documented as 0..1.
+    box = clip_px(result.box, width, height) if result.box is not None else None
     msg: dict[str, object] = {
         "v": SCHEMA_VERSION,
         "t_us": int(result.t_us),

@@ -181,7 +181,9 @@ def sample_box_batch(
         tpl = crop(seq.frames[k0], x0 + w0 / 2.0, y0 + h0 / 2.0, w0 * math.exp(u[0]), h0 * math.exp(u[1]))
         search = crop(seq.frames[k], scx, scy, sw, sh)
         if rng.random() < 0.5:
-            search = 255.0 * (search / 255.0) ** math.exp(rng.uniform(-0.5, 0.5))
+            # float32 scalars: the same float32 arithmetic as Python floats under NEP 50, and typed so
+            full = np.float32(255.0)
+            search = full * (search / full) ** np.float32(math.exp(rng.uniform(-0.5, 0.5)))
         search = search + rng.normal(0.0, rng.uniform(0.0, 4.0), size=search.shape).astype(np.float32)
         label = [float(d[0]), float(d[1]), math.log(gw / sw) + float(u[0]), math.log(gh / sh) + float(u[1])]
         if rng.random() < 0.5:

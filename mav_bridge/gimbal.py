@@ -153,6 +153,13 @@ class GimbalConfig:
     configure_retries: int = 3
     legacy_pitch_limits_deg: tuple[float, float] = (-90.0, 30.0)
     max_yaw_compensation: float = 4.0       # cap on 1/cos(pitch) (reached at ~75.5 deg down)
+    # Gain schedule on the tracker's update interval: between two tracker updates the commanded
+    # rate may move the image by at most this many target boxes (the box floored at
+    # min_search_norm of the image). A local tracker searches a region a few boxes wide around its
+    # last box; when updates come slowly (a loaded companion computer, a slow tracker, 2 fps) an
+    # uncapped slew moves the target out of that region between two frames and the track is lost.
+    max_shift_boxes_per_update: float = 0.5
+    min_search_norm: float = 0.05
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.rate_hz <= 50.0:
@@ -161,6 +168,9 @@ class GimbalConfig:
             raise ValueError("hfov_rad and vfov_rad must be in (0, pi)")
         if not (self.max_rate_rad_s > 0 and self.max_accel_rad_s2 > 0 and self.deadband_rad >= 0):
             raise ValueError("max_rate_rad_s, max_accel_rad_s2 must be > 0 and deadband_rad >= 0")
+        if not (self.max_shift_boxes_per_update > 0 and 0 < self.min_search_norm <= 1):
+            raise ValueError("max_shift_boxes_per_update must be > 0 and min_search_norm in (0, 1], "
+                             f"got {self.max_shift_boxes_per_update} and {self.min_search_norm}")
         if self.configure_retries < 0 or self.configure_timeout_us <= 0:
             raise ValueError("configure_retries must be >= 0 and configure_timeout_us > 0")
         if not 0 <= self.gimbal_device_id <= 255 or not 1 <= self.component_id <= 255:
@@ -225,7 +235,8 @@ class _Axis:
         self.d_filt = 0.0
         self.output = 0.0
 
-    def update(self, err_rad: float, dt_s: float, cfg: GimbalConfig) -> tuple[float, bool]:
+    def update(self, err_rad: float, dt_s: float, cfg: GimbalConfig,
+               max_rate_rad_s: float) -> tuple[float, bool]:
         g = self.gains
         if self.prev_meas is not None and dt_s > 0:
             raw = (err_rad - self.prev_meas) / dt_s
@@ -239,14 +250,14 @@ class _Axis:
             p = g.kp * err_rad
             d = g.kd * self.d_filt
             unsat = p + self.integral + d
-            saturated = abs(unsat) >= cfg.max_rate_rad_s
+            saturated = abs(unsat) >= max_rate_rad_s
             pushing_out = saturated and (unsat > 0) == (err_rad > 0)
             if not (cfg.anti_windup and pushing_out):
                 self.integral += g.ki * err_rad * dt_s
                 if cfg.anti_windup:
                     lim = g.max_integral_rate_rad_s
                     self.integral = max(-lim, min(lim, self.integral))
-            target = max(-cfg.max_rate_rad_s, min(cfg.max_rate_rad_s, p + self.integral + d))
+            target = max(-max_rate_rad_s, min(max_rate_rad_s, p + self.integral + d))
         step = cfg.max_accel_rad_s2 * dt_s if dt_s > 0 else math.inf
         self.output = max(self.output - step, min(self.output + step, target))
         return self.output, saturated
@@ -367,8 +378,13 @@ class GimbalController:
         return []
 
     def step(self, error_norm_x: float, error_norm_y: float, now_us: int, target_valid: bool,
-             *, coasting: bool = False) -> list[MavMessage]:
-        """One tracker update: run the PID and return what is due (setpoint, CONFIGURE retries)."""
+             *, coasting: bool = False,
+             target_size_norm: tuple[float, float] | None = None) -> list[MavMessage]:
+        """One tracker update: run the PID and return what is due (setpoint, CONFIGURE retries).
+
+        ``target_size_norm``: the tracked box's (width, height) as fractions of the image; with it
+        the rate is capped so that one update interval moves the image by at most
+        ``max_shift_boxes_per_update`` boxes (without it, only by ``max_rate_rad_s``)."""
         cfg = self.config
         self.stats.steps += 1
         dt_s = 0.0 if self._last_step_us is None else max(0.0, (now_us - self._last_step_us) * 1e-6)
@@ -391,15 +407,31 @@ class GimbalController:
         else:
             ex = max(-0.5, min(0.5, error_norm_x))
             ey = max(-0.5, min(0.5, error_norm_y))
-            yaw_err = norm_error_to_angle_rad(ex, cfg.hfov_rad) * self._yaw_gain_compensation()
+            comp = self._yaw_gain_compensation()
+            yaw_err = norm_error_to_angle_rad(ex, cfg.hfov_rad) * comp
             pitch_err = -norm_error_to_angle_rad(ey, cfg.vfov_rad)  # target below → pitch down
-            yaw_rate, sat_y = self._yaw.update(yaw_err, dt_s, cfg)
-            pitch_rate, sat_p = self._pitch.update(pitch_err, dt_s, cfg)
+            yaw_cap, pitch_cap = self._rate_caps(dt_s, comp, target_size_norm)
+            yaw_rate, sat_y = self._yaw.update(yaw_err, dt_s, cfg, yaw_cap)
+            pitch_rate, sat_p = self._pitch.update(pitch_err, dt_s, cfg, pitch_cap)
             self.stats.saturated_steps += int(sat_y or sat_p)
             self._command = RateCommand(now_us, yaw_rate, pitch_rate,
                                         moving=yaw_rate != 0.0 or pitch_rate != 0.0)
         self._integrate_legacy(dt_s)
         return self.poll(now_us)
+
+    def _rate_caps(self, dt_s: float, yaw_compensation: float,
+                   size_norm: tuple[float, float] | None) -> tuple[float, float]:
+        """(yaw, pitch) rate limits for a tracker update interval of ``dt_s``: ``max_rate_rad_s``,
+        lowered so that one interval at that rate moves the image by at most
+        ``max_shift_boxes_per_update`` boxes of ``size_norm`` (yaw scaled like its error)."""
+        cfg = self.config
+        if dt_s <= 0 or size_norm is None:
+            return cfg.max_rate_rad_s, cfg.max_rate_rad_s
+        k = cfg.max_shift_boxes_per_update
+        w, h = (max(cfg.min_search_norm, abs(v)) if math.isfinite(v) else 1.0 for v in size_norm)
+        yaw = norm_error_to_angle_rad(k * w, cfg.hfov_rad) / dt_s * yaw_compensation
+        pitch = norm_error_to_angle_rad(k * h, cfg.vfov_rad) / dt_s
+        return min(cfg.max_rate_rad_s, yaw), min(cfg.max_rate_rad_s, pitch)
 
     def _yaw_gain_compensation(self) -> float:
         """``1 / cos(pitch)``: a yaw turn about the vertical moves the image sideways only by

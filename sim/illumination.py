@@ -118,7 +118,10 @@ def contrast_factor(spec: IlluminationSpec, s: float) -> float:
 
 def _smoothstep(x: F32) -> F32:
     x = np.clip(x, 0.0, 1.0)
-    return (x * x * (3.0 - 2.0 * x)).astype(np.float32)
+    # numpy >= 2.4's stubs type float32-array arithmetic with Python floats as Any; the value is
+    # float32 at run time (NEP 50), and the annotation states it.
+    y: F32 = (x * x * (3.0 - 2.0 * x)).astype(np.float32)
+    return y
 
 
 class Illumination:

@@ -383,7 +383,7 @@ class Placed:
         """3x3 affine ``[north_m, east_m, 1] = A @ [col, row, 1]`` on the sprite's plane."""
         c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
         rot = np.array([[c, -s, self.position_ned_m[0]], [s, c, self.position_ned_m[1]],
-                        [0.0, 0.0, 1.0]])
+                        [0.0, 0.0, 1.0]], dtype=np.float64)
         return rot @ self.sprite.body_from_sprite()
 
 

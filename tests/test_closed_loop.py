@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import numpy as np
 import pytest
 
 from flightsvc.closed_loop import loop_metrics, run_closed_loop
 from flightsvc.component import FrameRecord
+from flightsvc.trackers import make_tracker
 from mav_bridge.geo import ned_offset_to_latlon
-from perception.types import TrackState
+from perception.tracking import Tracker
+from perception.types import BoxPx, Observation, TrackResult, TrackState
 from sim.mock_autopilot import Flavour
 
 
@@ -96,3 +99,36 @@ def test_follow_and_landing_target_outputs() -> None:
     first_follow_us = follow[0].t_us
     ack = result.recorder.messages("COMMAND_ACK", Direction.RX, command=2005)
     assert ack and first_follow_us > ack[0].t_us  # nothing before the operator started tracking
+
+
+class _SlowTracker:
+    """A real tracker whose updates take ``delay_s`` longer, as on a machine whose other core is
+    busy: the frames it processes are ``delay_s`` or more apart."""
+
+    def __init__(self, inner: Tracker, delay_s: float) -> None:
+        self._inner, self._delay_s = inner, delay_s
+        self.name = f"slow-{inner.name}"
+
+    def initialize(self, obs: Observation, box: BoxPx) -> None:
+        self._inner.initialize(obs, box)
+
+    def update(self, obs: Observation) -> TrackResult:
+        time.sleep(self._delay_s)
+        return self._inner.update(obs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flavour", [Flavour.ARDUPILOT, Flavour.PX4])
+def test_closed_loop_keeps_the_target_when_the_tracker_is_slow(flavour: Flavour) -> None:
+    # ~6 processed frames/s instead of 20: the gimbal must not slew the target out of the tracker's
+    # search region between two updates (what lost it on a loaded machine)
+    result = asyncio.run(run_closed_loop(
+        flavour, duration_s=8.0,
+        tracker_factory=lambda name: _SlowTracker(make_tracker(name), 0.15)))
+    after = [r for r in result.records if r.t_us > result.command_t_us]
+    assert len(after) > 20
+    assert all(r.track_box is not None for r in after), "the tracker lost the target"
+    # held near the centre: CSRT's box drifts by a few px at this rate, so a wider band than the
+    # 5 % the full-rate loop holds; without the rate cap the target leaves the view at once
+    m = loop_metrics(result.records, result.command_t_us, result.width, result.height, band=0.15)
+    assert m.within_band_after_3s >= 0.9, m

@@ -399,3 +399,49 @@ def test_lost_or_coasting_target_stops_and_resets() -> None:
     rig.now_us += 500_000
     (late,) = rig.out(rig.ctrl.poll(rig.now_us))
     assert (late.angular_velocity_z, late.angular_velocity_y) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(("interval_us", "size_norm"), [(500_000, (0.1, 0.1)), (150_000, (0.05, 0.08)),
+                                                       (40_000, (0.02, 0.02))])
+def test_slow_updates_cap_the_rate_to_half_a_box_per_update(interval_us: int,
+                                                            size_norm: tuple[float, float]) -> None:
+    # a large error (0.4 of the width) would saturate at max_rate; with updates interval_us apart
+    # the image may move at most half a box per update instead (box floored at 5 % of the image)
+    rig = _started("px4")
+    cfg = rig.ctrl.config
+    for _ in range(30):
+        rig.now_us += interval_us
+        rig.ctrl.step(0.4, -0.4, rig.now_us, True, target_size_norm=size_norm)
+    cmd = rig.ctrl.command
+    dt = interval_us / 1e6
+    w, h = (max(cfg.min_search_norm, v) for v in size_norm)
+    yaw_cap = math.atan(2 * 0.5 * w * math.tan(HFOV / 2)) / dt
+    pitch_cap = math.atan(2 * 0.5 * h * math.tan(VFOV / 2)) / dt
+    assert abs(cmd.yaw_rate_rad_s) == pytest.approx(min(cfg.max_rate_rad_s, yaw_cap), rel=1e-6)
+    assert abs(cmd.pitch_rate_rad_s) == pytest.approx(min(cfg.max_rate_rad_s, pitch_cap), rel=1e-6)
+    # the image moves by at most half a box (of the floored size) in one interval at that rate
+    assert math.tan(abs(cmd.yaw_rate_rad_s) * dt) / (2 * math.tan(HFOV / 2)) <= 0.5 * w + 1e-9
+
+
+def test_fast_updates_of_a_big_box_leave_the_rate_alone() -> None:
+    def yaw_rates(size: tuple[float, float] | None) -> list[float]:
+        rig = _started("px4")
+        out = []
+        for _ in range(30):
+            rig.now_us += 40_000
+            rig.ctrl.step(0.45, 0.0, rig.now_us, True, target_size_norm=size)
+            out.append(rig.ctrl.command.yaw_rate_rad_s)
+        return out
+
+    free = yaw_rates(None)  # no box size given: only max_rate limits
+    assert max(free) > math.radians(80)
+    assert yaw_rates((0.3, 0.3)) == free  # a big box at 25 Hz: the cap does not bind
+    # a small one: it does, from the 2nd step on (once the update interval is known)
+    assert max(yaw_rates((0.02, 0.02))[1:]) < 0.5 * max(free)
+
+
+def test_rate_cap_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match="max_shift_boxes_per_update"):
+        GimbalConfig(max_shift_boxes_per_update=0.0)
+    with pytest.raises(ValueError, match="min_search_norm"):
+        GimbalConfig(min_search_norm=1.5)

@@ -80,6 +80,16 @@ def test_encode_track_without_target_and_with_nan_gives_nulls() -> None:
     assert _strict_json(encode_track(_result(), W, H))["geo"] is None
 
 
+def test_encode_track_clips_a_box_past_the_image_edge() -> None:
+    # the target leaving the view: the tracker's box reaches 16 px past the right edge (W = 640)
+    t = _strict_json(encode_track(_result(box=BoxPx(W - 16.0, 48.0, 32.0, 24.0)), W, H))
+    assert t["box_px"] == [W - 16.0, 48.0, 16.0, 24.0]
+    assert all(0.0 <= v <= 1.0 for v in t["box_norm"])
+    assert t["box_norm"][0] + t["box_norm"][2] == pytest.approx(1.0)
+    wholly_out = _strict_json(encode_track(_result(box=BoxPx(W + 5.0, 48.0, 32.0, 24.0)), W, H))
+    assert wholly_out["box_px"] is None and wholly_out["box_norm"] is None
+
+
 def test_encode_track_rejects_a_bad_image_size() -> None:
     with pytest.raises(ValueError, match="image size"):
         encode_track(_result(box=BoxPx(1, 1, 1, 1)), 0, H)

@@ -28,11 +28,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 
 # Re-resolve the lock on purpose (newest versions pyproject's ranges allow today), then reinstall.
 # Review the diff of requirements.lock and run `make test` before committing it.

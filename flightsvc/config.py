@@ -1,50 +1,64 @@
-"""The service configuration: one TOML file parsed once into frozen dataclasses.
+"""The service configuration: one TOML file decoded once (msgspec) into frozen, typed structs.
 
-Sections and defaults (a missing file section or key takes its default; no file at all gives
+Sections and keys (a missing section or key takes its default; no file at all gives
 :class:`Config()`, which runs the synthetic closed loop against the mock autopilot)::
 
     [mavlink]   url = "udpout://127.0.0.1:14550", flavour = "auto" | "ardupilot" | "px4" |
                 "mount_legacy", sysid (1..255, default: learned), compid = 100 (100..105),
                 signing_key_file (path), allow_sysids = [] (empty: any)
     [source]    driver = "synthetic", [source.options] (passed to the driver as keywords)
-    [tracker]   name = "csrt"
-    [gimbal]    rate_hz = 25.0, kp = 4.0, ki = 1.5, kd = 0.1, max_integral_rate_rad_s = 0.8,
+    [tracker]   name = "fusion" (a registry name, or NAME:key=value,...),
+                [tracker.options] (typed tracker options, :mod:`flightsvc.trackers`)
+    [gimbal]    rate_hz = 25.0 (20..50), kp = 4.0, ki = 1.5, kd = 0.1, max_integral_rate_rad_s = 0.8,
                 max_rate_deg_s = 50.0, release_after_lost_s = 3.0
-    [mqtt]      url ("mqtt://host:1883" | "mqtts://host:8883"; default: MQTT off),
-                vehicle = "drone1", username, password, tls = false, ca_file
-    [record]    dir (default: not recording), events_flush_interval_ms = 200.0
+    [mqtt]      url ("mqtt://host:1883" | "mqtts://host:8883" (TLS); default: MQTT off),
+                vehicle = "drone1", username, password, ca_file (mqtts only)
+    [record]    dir (default: not recording)
     [log]       json = false, level = "INFO"
     [health]    interval_s = 1.0 (health snapshot period: MQTT ``.../health``, logs)
     [metrics]   listen ("HOST:PORT", e.g. "127.0.0.1:9108": Prometheus text on
                 ``http://HOST:PORT/metrics``; default: no endpoint)
 
+The defaults are the consumers' own (:class:`~flightsvc.service.ComponentConfig`, the MQTT
+client's :class:`~flightsvc.mqtt.MqttConfig`), read from them, not repeated here; the tracker
+default is ``fusion`` (the project's best measured tracker). Types and ranges are declared on the
+structs (``msgspec.Meta``) and checked by msgspec on decoding, strictly (no string for a number,
+no bool for an integer, no float for an integer, non-finite numbers refused); what a range cannot
+say (URLs, driver and tracker names, tracker options) is checked by the consumer's own parser.
+
 Relative paths in a file are relative to the file's directory. Every field can be overridden by
 its dotted key (:func:`apply_overrides`, e.g. from ``--set mavlink.url=...``); CLI strings are
-converted to the field's type. Any unknown key, wrong type or out-of-range value raises
-:class:`~flightsvc.errors.ConfigError` naming the full dotted key. :func:`dump_toml` prints the
-effective configuration (``flightsvc config show``); it parses back to an equal ``Config``.
+converted to the field's type. Any unknown or removed key, wrong type or out-of-range value
+raises :class:`~flightsvc.errors.ConfigError` naming the full dotted key, the value and what is
+allowed. :func:`dump_toml` prints the effective configuration (``flightsvc config show``), with
+the tracker's effective options as comments; it parses back to an equal ``Config``.
+:func:`component_config`, :func:`mqtt_config`, :func:`metrics_endpoint` and :func:`log_settings`
+build what the consumers take.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
-import json
+import logging
 import math
+import re
 import tomllib
 import types
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal
+
+import msgspec
+import tomli_w
 
 from flightsvc.errors import ConfigError
+from flightsvc.mqtt import MqttConfig as MqttClientConfig
+from flightsvc.service import DEFAULT_TRACKER, ComponentConfig
+from flightsvc.stats import MetricsEndpoint
 from mav_bridge.gimbal import GimbalFlavour
 
-if TYPE_CHECKING:
-    from flightsvc.component import ComponentConfig
-
 __all__ = [
+    "REMOVED_KEYS",
     "Config",
     "ConfigError",
     "GimbalConfig",
@@ -60,126 +74,171 @@ __all__ = [
     "component_config",
     "dump_toml",
     "load_config",
+    "log_settings",
+    "metrics_endpoint",
+    "mqtt_config",
     "parse_config",
 ]
 
-OptionValue = str | int | float | bool | list[Any] | dict[str, Any]
+_COMPONENT = ComponentConfig()
+"""The component's defaults: the source of this file's ``[mavlink]``, ``[gimbal]``, ``[health]``."""
+_MQTT = MqttClientConfig()
 
-_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+def _default_url() -> str:
+    if _COMPONENT.mavlink_url is None:  # pragma: no cover - ComponentConfig's default has a link
+        raise RuntimeError("ComponentConfig has no default MAVLink URL")
+    return _COMPONENT.mavlink_url
 
 
-@dataclass(frozen=True, slots=True)
-class MavlinkConfig:
-    url: str = "udpout://127.0.0.1:14550"
-    flavour: GimbalFlavour | None = None
+SysId = Annotated[int, msgspec.Meta(ge=1, le=255)]
+NonNegative = Annotated[float, msgspec.Meta(ge=0)]
+Positive = Annotated[float, msgspec.Meta(gt=0)]
+LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"]
+
+REMOVED_KEYS: Mapping[str, str] = types.MappingProxyType({
+    "mqtt.tls": "TLS follows the URL scheme: mqtts://HOST[:PORT] (default port 8883) is TLS, "
+                "mqtt://HOST[:PORT] is plain",
+    "record.events_flush_interval_ms": "it never reached the recorder, which flushes events every "
+                                       "200 ms (flightsvc.recording.Recorder)",
+})
+"""Keys older files may still have: ``dotted key → what replaced it``; any of them is an error."""
+
+
+class _Section(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """A TOML table: unknown keys are errors."""
+
+
+class MavlinkConfig(_Section, frozen=True):
+    url: str = _default_url()
+    flavour: GimbalFlavour | None = _COMPONENT.flavour
     """``None`` (TOML ``"auto"``): from the autopilot's heartbeat."""
-    sysid: int | None = None
+    sysid: SysId | None = _COMPONENT.system_id
     """``None``: learned from the autopilot's heartbeat."""
-    compid: int = 100
+    compid: Annotated[int, msgspec.Meta(ge=100, le=105)] = _COMPONENT.component_id
     signing_key_file: Path | None = None
-    allow_sysids: tuple[int, ...] = ()
+    allow_sysids: tuple[SysId, ...] = ()
     """Only commands from these system ids are obeyed; empty: any."""
 
 
-@dataclass(frozen=True, slots=True)
-class SourceConfig:
+def _read_only(options: Mapping[str, Any]) -> Mapping[str, Any]:
+    return options if isinstance(options, types.MappingProxyType) else types.MappingProxyType(dict(options))
+
+
+class SourceConfig(_Section, frozen=True):
     driver: str = "synthetic"
-    options: Mapping[str, OptionValue] = field(default_factory=lambda: types.MappingProxyType({}))
+    options: Mapping[str, Any] = {}
     """Keyword options of the driver (read-only mapping)."""
 
-
-@dataclass(frozen=True, slots=True)
-class TrackerConfig:
-    name: str = "csrt"
+    def __post_init__(self) -> None:
+        msgspec.structs.force_setattr(self, "options", _read_only(self.options))
 
 
-@dataclass(frozen=True, slots=True)
-class GimbalConfig:
-    rate_hz: float = 25.0
-    kp: float = 4.0
+class TrackerConfig(_Section, frozen=True):
+    name: str = DEFAULT_TRACKER
+    """A :data:`flightsvc.trackers.PRESETS` name; in a file also ``NAME:key=value,...``."""
+    options: Mapping[str, Any] = {}
+    """Options over the preset, typed (:func:`flightsvc.trackers.tracker_options`; read-only)."""
+
+    def __post_init__(self) -> None:
+        msgspec.structs.force_setattr(self, "options", _read_only(self.options))
+
+    @property
+    def spec(self) -> str:
+        """``NAME`` or ``NAME:key=value,...``: what :func:`flightsvc.trackers.make_tracker` takes."""
+        from flightsvc.trackers import format_tracker_spec
+
+        return format_tracker_spec(self.name, self.options)
+
+
+class GimbalConfig(_Section, frozen=True):
+    rate_hz: Annotated[float, msgspec.Meta(ge=20, le=50)] = _COMPONENT.gimbal_rate_hz
+    """Setpoint stream rate; 20..50 Hz is what :class:`mav_bridge.gimbal.GimbalConfig` accepts."""
+    kp: NonNegative = _COMPONENT.gains.kp
     """Proportional gain, rad/s per rad of angle error."""
-    ki: float = 1.5
-    kd: float = 0.1
-    max_integral_rate_rad_s: float = 0.8
-    max_rate_deg_s: float = 50.0
-    release_after_lost_s: float = 3.0
+    ki: NonNegative = _COMPONENT.gains.ki
+    kd: NonNegative = _COMPONENT.gains.kd
+    max_integral_rate_rad_s: NonNegative = _COMPONENT.gains.max_integral_rate_rad_s
+    max_rate_deg_s: Positive = math.degrees(_COMPONENT.max_rate_rad_s)
+    release_after_lost_s: Positive = _COMPONENT.release_after_lost_s
 
 
-@dataclass(frozen=True, slots=True)
-class MqttConfig:
+class MqttConfig(_Section, frozen=True):
     url: str | None = None
-    """``None``: no MQTT."""
-    vehicle: str = "drone1"
-    username: str | None = None
-    password: str | None = field(default=None, repr=False)
-    tls: bool = False
-    ca_file: Path | None = None
+    """``None``: no MQTT. ``mqtts://`` is TLS."""
+    vehicle: str = _MQTT.vehicle
+    username: str | None = _MQTT.username
+    password: str | None = _MQTT.password
+    ca_file: Path | None = _MQTT.ca_file
+    """CA bundle of a TLS (``mqtts://``) broker; ``None``: the system's trusted CAs."""
+
+    def __repr__(self) -> str:
+        shown = {f: getattr(self, f) for f in self.__struct_fields__ if f != "password"}
+        hidden = ", password=<hidden>" if self.password is not None else ""
+        return f"MqttConfig({', '.join(f'{k}={v!r}' for k, v in shown.items())}{hidden})"
 
 
-@dataclass(frozen=True, slots=True)
-class RecordConfig:
+class RecordConfig(_Section, frozen=True):
     dir: Path | None = None
     """``None``: not recording."""
-    events_flush_interval_ms: float = 200.0
 
 
-@dataclass(frozen=True, slots=True)
-class LogConfig:
+class LogConfig(_Section, frozen=True):
     json: bool = False
-    level: str = "INFO"
+    """Logs as JSON lines (as ``--log-json``)."""
+    level: LogLevel = "INFO"
+
+    @property
+    def levelno(self) -> int:
+        return int(logging.getLevelName(self.level))
 
 
-@dataclass(frozen=True, slots=True)
-class HealthConfig:
-    interval_s: float = 1.0
+class HealthConfig(_Section, frozen=True):
+    interval_s: Positive = _COMPONENT.health_interval_s
 
 
-@dataclass(frozen=True, slots=True)
-class MetricsConfig:
+class MetricsConfig(_Section, frozen=True):
     listen: str | None = None
     """``HOST:PORT`` of the Prometheus endpoint (``flightsvc.stats.parse_metrics_endpoint``);
     ``None``: none."""
 
 
-@dataclass(frozen=True, slots=True)
-class Config:
-    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
-    source: SourceConfig = field(default_factory=SourceConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    gimbal: GimbalConfig = field(default_factory=GimbalConfig)
-    mqtt: MqttConfig = field(default_factory=MqttConfig)
-    record: RecordConfig = field(default_factory=RecordConfig)
-    log: LogConfig = field(default_factory=LogConfig)
-    health: HealthConfig = field(default_factory=HealthConfig)
-    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+class Config(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    mavlink: MavlinkConfig = msgspec.field(default_factory=MavlinkConfig)
+    source: SourceConfig = msgspec.field(default_factory=SourceConfig)
+    tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
+    gimbal: GimbalConfig = msgspec.field(default_factory=GimbalConfig)
+    mqtt: MqttConfig = msgspec.field(default_factory=MqttConfig)
+    record: RecordConfig = msgspec.field(default_factory=RecordConfig)
+    log: LogConfig = msgspec.field(default_factory=LogConfig)
+    health: HealthConfig = msgspec.field(default_factory=HealthConfig)
+    metrics: MetricsConfig = msgspec.field(default_factory=MetricsConfig)
 
 
-_SECTIONS: dict[str, type[Any]] = get_type_hints(Config)
+_INFO = msgspec.inspect.type_info(Config)
+if not isinstance(_INFO, msgspec.inspect.StructType):  # pragma: no cover - Config is a Struct
+    raise TypeError(_INFO)
+_SECTIONS: dict[str, msgspec.inspect.StructType] = {
+    f.name: f.type for f in _INFO.fields if isinstance(f.type, msgspec.inspect.StructType)}
 
 
-def _hints(cls: type[Any]) -> dict[str, Any]:
-    return get_type_hints(cls)
+# ------------------------------------------------------------------------------ decoding
 
 
-# ------------------------------------------------------------------------------ type conversion
+def _dec_hook(tp: type, obj: object) -> object:
+    if tp is Path:
+        if isinstance(obj, str | Path) and str(obj):
+            return Path(obj)
+        raise ValueError(f"expected a path (string), got {_describe(obj)}")
+    raise NotImplementedError(tp)
 
 
-def _optional(tp: Any) -> tuple[Any, bool]:
-    if get_origin(tp) in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        if len(args) == 1 and len(get_args(tp)) == 2:
-            return args[0], True
-    return tp, False
-
-
-def _type_name(tp: Any) -> str:
-    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
-             Path: "a path (string)"}
-    if tp in names:
-        return names[tp]
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        return "one of " + ", ".join(repr(m.value) for m in tp)
-    return str(tp)
+def _enc_hook(obj: object) -> object:
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    raise NotImplementedError(type(obj))
 
 
 def _describe(value: object) -> str:
@@ -188,183 +247,164 @@ def _describe(value: object) -> str:
     return f"{kind} {value!r}"
 
 
-_TRUE = ("true", "1", "yes", "on")
-_FALSE = ("false", "0", "no", "off")
+def _num(value: float) -> str:
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
 
 
-def _from_string(key: str, tp: Any, text: str) -> object:
-    """A CLI string converted to ``tp`` (the field's type without ``| None``)."""
-    s = text.strip()
-    try:
-        if tp is bool and s.lower() in _TRUE + _FALSE:
-            return s.lower() in _TRUE
-        if tp is bool:
-            raise ConfigError(key, f"expected true or false, got {text!r}")
-        if tp is int:
-            return int(s)
-        if tp is float:
-            return float(s)
-        if get_origin(tp) is tuple:
-            return [int(p) for p in s.split(",") if p.strip()]
-    except ValueError:
-        raise ConfigError(key, f"expected {_type_name(tp)}, got {text!r}") from None
-    return s
+def _inner(tp: msgspec.inspect.Type) -> msgspec.inspect.Type:
+    """``tp`` without ``| None``."""
+    if isinstance(tp, msgspec.inspect.UnionType):
+        rest = [t for t in tp.types if not isinstance(t, msgspec.inspect.NoneType)]
+        if len(rest) == 1:
+            return rest[0]
+    return tp
 
 
-def _convert(key: str, tp: Any, value: object) -> object:  # noqa: PLR0911
-    """A TOML (or Python) value checked and converted to the field's type."""
-    inner, optional = _optional(tp)
-    if value is None:
-        if optional:
+def _type_at(parts: list[str | int]) -> msgspec.inspect.Type | None:
+    tp: msgspec.inspect.Type | None = _INFO
+    for part in parts:
+        tp = _inner(tp) if tp is not None else None
+        if isinstance(tp, msgspec.inspect.StructType):
+            tp = next((f.type for f in tp.fields if f.name == part), None)
+        elif isinstance(tp, msgspec.inspect.VarTupleType | msgspec.inspect.ListType):
+            tp = tp.item_type
+        else:
             return None
-        raise ConfigError(key, f"expected {_type_name(inner)}, got nothing")
-    if inner is GimbalFlavour:
-        if isinstance(value, GimbalFlavour):
-            return value
-        if isinstance(value, str):
-            if value.lower() == "auto":
-                return None
-            try:
-                return GimbalFlavour(value.lower())
-            except ValueError:
-                pass
-        choices = ", ".join(repr(m.value) for m in GimbalFlavour)
-        raise ConfigError(key, f"expected 'auto' or one of {choices}, got {_describe(value)}")
-    if inner is bool:
-        if isinstance(value, bool):
-            return value
-    elif inner is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-    elif inner is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if not math.isfinite(float(value)):
-                raise ConfigError(key, f"must be finite, got {value!r}")
-            return float(value)
-    elif inner is str:
-        if isinstance(value, str):
-            return value
-    elif inner is Path:
-        if isinstance(value, str | Path):
-            if not str(value):
-                raise ConfigError(key, "empty path")
-            return Path(value)
-    elif get_origin(inner) is tuple:
-        if isinstance(value, list | tuple):
-            out = []
-            for i, v in enumerate(value):
-                if not isinstance(v, int) or isinstance(v, bool):
-                    raise ConfigError(f"{key}[{i}]", f"expected an integer, got {_describe(v)}")
-                out.append(v)
-            return tuple(out)
-        raise ConfigError(key, f"expected an array of integers, got {_describe(value)}")
-    raise ConfigError(key, f"expected {_type_name(inner)}, got {_describe(value)}")
+    return _inner(tp) if tp is not None else None
 
 
-# ------------------------------------------------------------------------------ validation
+def _value_at(data: object, parts: list[str | int]) -> object:
+    for part in parts:
+        if isinstance(part, int) and isinstance(data, list | tuple) and part < len(data):
+            data = data[part]
+        elif isinstance(part, str) and isinstance(data, Mapping):
+            data = data.get(part)
+        else:
+            return None
+    return data
 
 
-def _check_range(key: str, value: float | None, lo: float, hi: float) -> None:
-    if value is not None and not lo <= value <= hi:
-        raise ConfigError(key, f"must be in {lo:g}..{hi:g}, got {value!r}")
+def _range(tp: msgspec.inspect.IntType | msgspec.inspect.FloatType) -> str:
+    lo = f"[{_num(tp.ge)}" if tp.ge is not None else f"({_num(tp.gt)}" if tp.gt is not None else "(-inf"
+    hi = f"{_num(tp.le)}]" if tp.le is not None else f"{_num(tp.lt)})" if tp.lt is not None else "inf)"
+    return f"{lo}, {hi}"
 
 
-def _check_positive(key: str, value: float) -> None:
-    if not value > 0:
-        raise ConfigError(key, f"must be > 0, got {value!r}")
+def _expected(tp: msgspec.inspect.Type | None) -> str:
+    if isinstance(tp, msgspec.inspect.EnumType):
+        return "'auto' or one of " + ", ".join(repr(m.value) for m in tp.cls)
+    if isinstance(tp, msgspec.inspect.LiteralType):
+        return "one of " + ", ".join(map(repr, tp.values))
+    names: dict[type[Any], str] = {
+        msgspec.inspect.BoolType: "true or false", msgspec.inspect.IntType: "an integer",
+        msgspec.inspect.FloatType: "a number", msgspec.inspect.StrType: "a string",
+        msgspec.inspect.VarTupleType: "an array of integers", msgspec.inspect.DictType: "a table",
+        msgspec.inspect.StructType: "a table", msgspec.inspect.CustomType: "a path (string)"}
+    return names.get(type(tp), str(tp))
 
 
-def _validate(cfg: Config) -> None:
+_AT = re.compile(r"(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?", re.DOTALL)
+
+
+def _config_error(exc: msgspec.ValidationError, data: Mapping[str, Any]) -> ConfigError:
+    """msgspec's error as a :class:`ConfigError` naming the dotted key, the value and what is allowed."""
+    m = _AT.fullmatch(str(exc))
+    msg, path = (m["msg"], m["path"] or "") if m else (str(exc), "")
+    parts: list[str | int] = [int(index) if index else name
+                              for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path)]
+    key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".")
+    if unknown := re.fullmatch(r"Object contains unknown field `(.*)`", msg):
+        if not parts:
+            return ConfigError(unknown[1], f"unknown section (known: {', '.join(_SECTIONS)})")
+        fields = _SECTIONS[str(parts[0])].fields
+        return ConfigError(f"{key}.{unknown[1]}", f"unknown key (known in [{key}]: "
+                                                  f"{', '.join(f.name for f in fields)})")
+    tp, value = _type_at(parts), _value_at(data, parts)
+    if re.fullmatch(r"Expected `\w+` [<>]=? .*", msg) and isinstance(
+            tp, msgspec.inspect.IntType | msgspec.inspect.FloatType):
+        return ConfigError(key, f"{value!r} is out of range {_range(tp)}")
+    if msg.startswith(("Expected `", "Invalid enum value")):
+        return ConfigError(key or "config", f"expected {_expected(tp)}, got {_describe(value)}")
+    return ConfigError(key or "config", msg)
+
+
+def _prepare(data: Mapping[str, Any]) -> dict[str, Any]:
+    """The raw tables with the removed keys refused and the spellings msgspec does not take
+    (``flavour = "auto"``, a ``tracker.name`` with options) turned into fields."""
+    out = {sec: dict(v) if isinstance(v, Mapping) else v for sec, v in data.items()}
+    for dotted, instead in REMOVED_KEYS.items():
+        sec, key = dotted.split(".")
+        if isinstance(out.get(sec), dict) and key in out[sec]:
+            raise ConfigError(dotted, f"was removed: {instead}")
+    mav = out.get("mavlink")
+    if isinstance(mav, dict) and isinstance(mav.get("flavour"), str):
+        mav["flavour"] = None if mav["flavour"].lower() == "auto" else mav["flavour"].lower()
+    trk = out.get("tracker")
+    if isinstance(trk, dict) and isinstance(trk.get("name"), str) and ":" in trk["name"]:
+        from flightsvc.trackers import parse_tracker_spec
+
+        if trk.get("options"):
+            raise ConfigError("tracker.name", "options both in the name and in [tracker.options]; use one")
+        try:
+            trk["name"], trk["options"] = parse_tracker_spec(trk["name"])
+        except ValueError as exc:
+            raise ConfigError("tracker.name", str(exc)) from None
+    return out
+
+
+def _finite(section: str, struct: msgspec.Struct) -> None:
+    for name in struct.__struct_fields__:
+        value = getattr(struct, name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{section}.{name}", f"must be finite, got {value!r}")
+
+
+def _with_base(struct: msgspec.Struct, base_dir: Path) -> msgspec.Struct:
+    changes = {n: base_dir / v for n in struct.__struct_fields__
+               if isinstance(v := getattr(struct, n), Path) and not v.is_absolute()}
+    return msgspec.structs.replace(struct, **changes) if changes else struct
+
+
+def _decode(data: Mapping[str, Any], base_dir: Path | None = None) -> Config:
+    raw = _prepare(data)
+    try:
+        cfg = msgspec.convert(raw, type=Config, strict=True, dec_hook=_dec_hook)
+    except msgspec.ValidationError as exc:
+        raise _config_error(exc, raw) from None
+    if base_dir is not None:
+        cfg = msgspec.structs.replace(cfg, **{s: _with_base(getattr(cfg, s), base_dir) for s in _SECTIONS})
+    return _validate(cfg)
+
+
+def _validate(cfg: Config) -> Config:
+    """What the struct types cannot say, checked by the consumers' own parsers; returns ``cfg``
+    with the tracker options typed."""
+    from flightsvc.drivers.registry import driver_names
+    from flightsvc.trackers import TrackerOptionError, tracker_options
     from mav_bridge.link import parse_link_url
 
-    m = cfg.mavlink
+    for sec in _SECTIONS:
+        _finite(sec, getattr(cfg, sec))
     try:
-        parse_link_url(m.url)
+        parse_link_url(cfg.mavlink.url)
     except ValueError as exc:
         raise ConfigError("mavlink.url", str(exc)) from None
-    _check_range("mavlink.sysid", m.sysid, 1, 255)
-    _check_range("mavlink.compid", m.compid, 100, 105)
-    for i, sysid in enumerate(m.allow_sysids):
-        _check_range(f"mavlink.allow_sysids[{i}]", sysid, 1, 255)
-    if not cfg.source.driver:
-        raise ConfigError("source.driver", "empty driver name")
-    from flightsvc.drivers.registry import driver_names
-
     known = driver_names()
     if cfg.source.driver not in known:
         raise ConfigError("source.driver", f"unknown driver {cfg.source.driver!r} "
                                            f"(installed: {', '.join(known)})")
-    from flightsvc.trackers import parse_tracker_spec
-
+    t = cfg.tracker
     try:
-        parse_tracker_spec(cfg.tracker.name)
-    except ValueError as exc:
-        raise ConfigError("tracker.name", str(exc)) from None
-    g = cfg.gimbal
-    _check_range("gimbal.rate_hz", g.rate_hz, 1.0, 200.0)
-    for name in ("kp", "ki", "kd", "max_integral_rate_rad_s"):
-        if getattr(g, name) < 0:
-            raise ConfigError(f"gimbal.{name}", f"must be >= 0, got {getattr(g, name)!r}")
-    _check_positive("gimbal.max_rate_deg_s", g.max_rate_deg_s)
-    _check_positive("gimbal.release_after_lost_s", g.release_after_lost_s)
-    q = cfg.mqtt
-    if q.url is not None:
-        scheme, sep, rest = q.url.partition("://")
-        host, _, port = rest.partition(":")
-        if not sep or scheme not in ("mqtt", "mqtts") or not host or (port and not port.isdigit()):
-            raise ConfigError("mqtt.url", f"expected mqtt://HOST[:PORT] or mqtts://HOST[:PORT], "
-                                          f"got {q.url!r}")
-        _check_range("mqtt.url", int(port) if port else None, 1, 65535)
-    if not q.vehicle or any(c in q.vehicle for c in "/+#") or q.vehicle.strip() != q.vehicle:
-        raise ConfigError("mqtt.vehicle", f"must be one MQTT topic level (no '/', '+', '#', "
-                                          f"surrounding spaces), got {q.vehicle!r}")
-    if q.password is not None and q.username is None:
-        raise ConfigError("mqtt.password", "a password needs mqtt.username")
-    if cfg.record.events_flush_interval_ms < 0:
-        raise ConfigError("record.events_flush_interval_ms", "must be >= 0")
-    if cfg.log.level not in _LOG_LEVELS:
-        raise ConfigError("log.level", f"expected one of {', '.join(_LOG_LEVELS)}, "
-                                       f"got {cfg.log.level!r}")
-    _check_positive("health.interval_s", cfg.health.interval_s)
-    if cfg.metrics.listen is not None:
-        from flightsvc.stats import parse_metrics_endpoint
-
-        try:
-            parse_metrics_endpoint(cfg.metrics.listen)
-        except ValueError as exc:
-            raise ConfigError("metrics.listen", str(exc)) from None
-
-
-# ------------------------------------------------------------------------------ building
-
-
-def _build(data: Mapping[str, Any], base_dir: Path | None = None) -> Config:
-    sections: dict[str, Any] = {}
-    for sec_name, sec_value in data.items():
-        if sec_name not in _SECTIONS:
-            raise ConfigError(sec_name, f"unknown section (known: {', '.join(_SECTIONS)})")
-        if not isinstance(sec_value, Mapping):
-            raise ConfigError(sec_name, f"expected a table, got {_describe(sec_value)}")
-        cls = _SECTIONS[sec_name]
-        hints = _hints(cls)
-        values: dict[str, Any] = {}
-        for key, raw in sec_value.items():
-            dotted = f"{sec_name}.{key}"
-            if key not in hints:
-                raise ConfigError(dotted, f"unknown key (known in [{sec_name}]: "
-                                          f"{', '.join(hints)})")
-            if cls is SourceConfig and key == "options":
-                if not isinstance(raw, Mapping):
-                    raise ConfigError(dotted, f"expected a table, got {_describe(raw)}")
-                values[key] = types.MappingProxyType(dict(raw))
-                continue
-            value = _convert(dotted, hints[key], raw)
-            if isinstance(value, Path) and base_dir is not None and not value.is_absolute():
-                value = base_dir / value
-            values[key] = value
-        sections[sec_name] = cls(**values)
-    cfg = Config(**sections)
-    _validate(cfg)
+        options = tracker_options(t.name, t.options)
+    except TrackerOptionError as exc:
+        raise ConfigError("tracker.name" if exc.key is None else f"tracker.options.{exc.key}",
+                          str(exc)) from None
+    if options != dict(t.options) or any(type(v) is not type(t.options[k]) for k, v in options.items()):
+        cfg = msgspec.structs.replace(cfg, tracker=TrackerConfig(name=t.name, options=options))
+    mqtt_config(cfg)
+    metrics_endpoint(cfg)
     return cfg
 
 
@@ -374,15 +414,13 @@ def parse_config(text: str, *, source: str = "<string>", base_dir: Path | None =
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("config", f"{source}: invalid TOML: {exc}") from None
-    return _build(data, base_dir)
+    return _decode(data, base_dir)
 
 
 def load_config(path: str | Path | None = None) -> Config:
     """The configuration in ``path`` (``None``: defaults, no file needed)."""
     if path is None:
-        cfg = Config()
-        _validate(cfg)
-        return cfg
+        return _validate(Config())
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -393,45 +431,33 @@ def load_config(path: str | Path | None = None) -> Config:
     return parse_config(text, source=str(p), base_dir=p.parent)
 
 
-def _as_data(cfg: Config) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    for sec in dataclasses.fields(cfg):
-        section = getattr(cfg, sec.name)
-        out[sec.name] = {f.name: getattr(section, f.name) for f in dataclasses.fields(section)}
-    return out
+# ------------------------------------------------------------------------------ overrides
 
 
-def apply_overrides(config: Config, overrides: Mapping[str, object]) -> Config:
-    """A new ``Config`` with dotted keys replaced: ``{"mavlink.url": "udpin://...",
-    "gimbal.rate_hz": "30", "source.options.input": "/dev/video2"}``. Strings are converted to
-    the field's type (``""``/``"none"`` unsets an optional field, ``"auto"`` the flavour);
-    other values must already have the right type."""
-    data = _as_data(config)
-    for dotted, given in overrides.items():
-        value = given
-        parts = dotted.split(".")
-        sec_name = parts[0]
-        if sec_name not in _SECTIONS:
-            raise ConfigError(dotted, f"unknown section {sec_name!r} (known: "
-                                      f"{', '.join(_SECTIONS)})")
-        hints = _hints(_SECTIONS[sec_name])
-        if sec_name == "source" and len(parts) >= 3 and parts[1] == "options":
-            options = dict(data["source"]["options"])
-            options[".".join(parts[2:])] = _option_value(value)
-            data["source"]["options"] = options
-            continue
-        if len(parts) != 2 or parts[1] not in hints:
-            raise ConfigError(dotted, f"unknown key (known in [{sec_name}]: {', '.join(hints)})")
-        key = parts[1]
-        tp = hints[key]
-        if isinstance(value, str) and tp is not str:
-            inner, optional = _optional(tp)
-            if optional and value.strip().lower() in ("", "none", "null"):
-                value = None
-            elif inner is not GimbalFlavour and inner is not str:
-                value = _from_string(dotted, inner, value)
-        data[sec_name][key] = value
-    return _build(data)
+_TRUE = ("true", "1", "yes", "on")
+_FALSE = ("false", "0", "no", "off")
+
+
+def _from_string(key: str, field_type: msgspec.inspect.Type, text: str) -> object:
+    """A CLI string as the builtin value of the field's type (ranges are checked on decoding)."""
+    s = text.strip()
+    tp = _inner(field_type)
+    if tp is not field_type and s.lower() in ("", "none", "null"):
+        return None
+    try:
+        if isinstance(tp, msgspec.inspect.BoolType) and s.lower() in _TRUE + _FALSE:
+            return s.lower() in _TRUE
+        if isinstance(tp, msgspec.inspect.BoolType):
+            raise ConfigError(key, f"expected {_expected(tp)}, got {text!r}")
+        if isinstance(tp, msgspec.inspect.IntType):
+            return int(s)
+        if isinstance(tp, msgspec.inspect.FloatType):
+            return float(s)
+        if isinstance(tp, msgspec.inspect.VarTupleType):
+            return [int(p) for p in s.split(",") if p.strip()]
+    except ValueError:
+        raise ConfigError(key, f"expected {_expected(tp)}, got {text!r}") from None
+    return text
 
 
 def _option_value(value: object) -> object:
@@ -443,75 +469,144 @@ def _option_value(value: object) -> object:
         return value
 
 
+def _data(config: Config) -> dict[str, dict[str, Any]]:
+    data: dict[str, dict[str, Any]] = msgspec.to_builtins(config, enc_hook=_enc_hook)
+    return data
+
+
+def apply_overrides(config: Config, overrides: Mapping[str, object]) -> Config:
+    """A new ``Config`` with dotted keys replaced: ``{"mavlink.url": "udpin://...",
+    "gimbal.rate_hz": "30", "source.options.input": "/dev/video2", "tracker.name": "frames",
+    "tracker.options.interp": "0.02"}``. Strings are converted to the field's type
+    (``""``/``"none"`` unsets an optional field, ``"auto"`` the flavour); other values must already
+    have the right type. A new ``tracker.name`` (a name or ``NAME:key=value,...``) replaces the
+    tracker options too."""
+    from flightsvc.trackers import TrackerOptionError, tracker_options
+
+    data = _data(config)
+    for dotted, given in sorted(overrides.items(), key=lambda kv: kv[0] != "tracker.name"):
+        parts = dotted.split(".")
+        sec = parts[0]
+        if sec not in _SECTIONS:
+            raise ConfigError(dotted, f"unknown section {sec!r} (known: {', '.join(_SECTIONS)})")
+        if dotted in REMOVED_KEYS:
+            raise ConfigError(dotted, f"was removed: {REMOVED_KEYS[dotted]}")
+        if sec == "source" and len(parts) >= 3 and parts[1] == "options":
+            data["source"]["options"][".".join(parts[2:])] = _option_value(given)
+            continue
+        if sec == "tracker" and len(parts) >= 3 and parts[1] == "options":
+            key, name = ".".join(parts[2:]), data["tracker"]["name"]
+            try:
+                typed = tracker_options(name, {key: given}, strings=isinstance(given, str))
+            except TrackerOptionError as exc:
+                raise ConfigError(dotted, str(exc)) from None
+            data["tracker"]["options"][key] = typed[key]
+            continue
+        fields = {f.name: f.type for f in _SECTIONS[sec].fields}
+        if len(parts) != 2 or parts[1] not in fields:
+            raise ConfigError(dotted, f"unknown key (known in [{sec}]: {', '.join(fields)})")
+        value = given
+        if isinstance(given, str):
+            value = _from_string(dotted, fields[parts[1]], given)
+        data[sec][parts[1]] = msgspec.to_builtins(value, enc_hook=_enc_hook)
+        if dotted == "tracker.name":  # a new tracker: its spec's options, not the old tracker's
+            data["tracker"]["options"] = {}
+            data["tracker"] = _prepare({"tracker": data["tracker"]})["tracker"]
+    return _decode(data)
+
+
 # ------------------------------------------------------------------------------ dumping
 
 
-def _toml_value(value: object) -> str:  # noqa: PLR0911
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, enum.Enum):
-        return _toml_value(value.value)
-    if isinstance(value, str | Path):
-        return json.dumps(str(value), ensure_ascii=False)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    raise TypeError(f"cannot write {type(value).__name__} as TOML")
-
-
-def _toml_key(key: str) -> str:
-    bare = key and all(c.isalnum() or c in "-_" for c in key) and key.isascii()
-    return key if bare else json.dumps(key)
-
-
 def dump_toml(config: Config, *, show_secrets: bool = False) -> str:
-    """The effective configuration as TOML; unset optional fields appear as comments and the
-    MQTT password as ``# password = <hidden>`` unless ``show_secrets``."""
-    lines: list[str] = []
-    for sec_name, values in _as_data(config).items():
-        if lines:
-            lines.append("")
-        lines.append(f"[{sec_name}]")
-        options: Mapping[str, Any] | None = None
-        for key, value in values.items():
-            if sec_name == "source" and key == "options":
-                options = value
-                continue
-            if sec_name == "mqtt" and key == "password" and value is not None and not show_secrets:
-                lines.append(f"# {key} = <hidden>")
-            elif value is None:
-                lines.append(f'# {key} = {"auto" if key == "flavour" else "(unset)"}')
-            else:
-                lines.append(f"{key} = {_toml_value(value)}")
-        if options is not None:
-            lines.append("")
-            lines.append("[source.options]")
-            lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in options.items())
-    return "\n".join(lines) + "\n"
+    """The effective configuration as TOML: unset optional fields appear as comments, the MQTT
+    password as ``# password = <hidden>`` unless ``show_secrets``, and after ``[tracker]`` every
+    option the tracker runs with (:func:`flightsvc.trackers.effective_tracker_options`)."""
+    from flightsvc.trackers import effective_tracker_options
+
+    chunks: list[str] = []
+    for sec, values in _data(config).items():
+        lines = [f"[{sec}]"]
+        hide = sec == "mqtt" and values.get("password") is not None and not show_secrets
+        plain = {k: v for k, v in values.items()
+                 if v is not None and not isinstance(v, dict) and not (hide and k == "password")}
+        lines += tomli_w.dumps(plain).splitlines()
+        if hide:
+            lines.append("# password = <hidden>")
+        lines += [f'# {k} = {"auto" if k == "flavour" else "(unset)"}'
+                  for k, v in values.items() if v is None]
+        if sec == "tracker":
+            name = config.tracker.name
+            effective = effective_tracker_options(name, config.tracker.options)
+            lines.append(f"# effective options of tracker {name!r} (preset and [tracker.options]):"
+                         if effective else f"# tracker {name!r} takes no options")
+            lines += [f"#   {line}" for line in tomli_w.dumps(effective).splitlines()]
+        tables = {k: v for k, v in values.items() if isinstance(v, dict) and v}
+        if tables:
+            lines += ["", *tomli_w.dumps({sec: tables}).rstrip("\n").splitlines()]
+        chunks.append("\n".join(lines))
+    return "\n\n".join(chunks) + "\n"
+
+
+# ------------------------------------------------------------------------------ the consumers
 
 
 def component_config(config: Config) -> ComponentConfig:
     """The runnable component's settings from ``config`` (reads the signing key file, if any)."""
-    from flightsvc.component import ComponentConfig
     from flightsvc.signing import load_signing_key
-    from mav_bridge.gimbal import PidGains
 
     m, g = config.mavlink, config.gimbal
-    return ComponentConfig(
+    return dataclasses.replace(
+        _COMPONENT,
         mavlink_url=m.url, flavour=m.flavour, component_id=m.compid, system_id=m.sysid,
-        tracker=config.tracker.name, gimbal_rate_hz=g.rate_hz,
-        gains=PidGains(kp=g.kp, ki=g.ki, kd=g.kd, max_integral_rate_rad_s=g.max_integral_rate_rad_s),
+        tracker=config.tracker.spec, gimbal_rate_hz=g.rate_hz,
+        gains=dataclasses.replace(_COMPONENT.gains, kp=g.kp, ki=g.ki, kd=g.kd,
+                                  max_integral_rate_rad_s=g.max_integral_rate_rad_s),
         signing_key=load_signing_key(m.signing_key_file),
         allowed_system_ids=frozenset(m.allow_sysids) if m.allow_sysids else None,
         release_after_lost_s=g.release_after_lost_s, max_rate_rad_s=math.radians(g.max_rate_deg_s),
         health_interval_s=config.health.interval_s,
     )
+
+
+def mqtt_config(config: Config) -> MqttClientConfig | None:
+    """The MQTT client's settings (``None``: MQTT off); TLS follows the URL scheme."""
+    from flightsvc.mqtt import parse_mqtt_url
+
+    q = config.mqtt
+    for key, kwargs in (("mqtt.vehicle", {"vehicle": q.vehicle}),
+                        ("mqtt.password", {"username": q.username, "password": q.password})):
+        try:
+            MqttClientConfig(**kwargs)
+        except ValueError as exc:
+            raise ConfigError(key, str(exc)) from None
+    if q.url is None:
+        return None
+    try:
+        client = parse_mqtt_url(q.url, MqttClientConfig(vehicle=q.vehicle, username=q.username,
+                                                        password=q.password))
+    except ValueError as exc:
+        raise ConfigError("mqtt.url", str(exc)) from None
+    if q.ca_file is not None:
+        if not client.tls:
+            raise ConfigError("mqtt.ca_file", f"a CA file needs TLS: an mqtts:// url, got {q.url!r}")
+        client = dataclasses.replace(client, ca_file=q.ca_file)
+    return client
+
+
+def metrics_endpoint(config: Config) -> MetricsEndpoint | None:
+    """The Prometheus endpoint to serve (``None``: none)."""
+    from flightsvc.stats import parse_metrics_endpoint
+
+    if config.metrics.listen is None:
+        return None
+    try:
+        return parse_metrics_endpoint(config.metrics.listen)
+    except ValueError as exc:
+        raise ConfigError("metrics.listen", str(exc)) from None
+
+
+def log_settings(config: Config, *, verbose: bool = False, json: bool = False) -> tuple[int, bool]:
+    """``(level, as_json)`` for the logging setup: ``[log]`` with the CLI flags over it
+    (``--verbose``: DEBUG; ``--log-json``: JSON lines)."""
+    return (logging.DEBUG if verbose else config.log.levelno), (json or config.log.json)

@@ -1,7 +1,7 @@
 """What a replay feeds the service besides frames: the recorded telemetry and track commands.
 
 :func:`replay_inputs` reads them once from a recording or dataset opened by the ``replay``
-driver. The service (:class:`flightsvc.component.FlightService` with ``replay=``) then, before
+driver. The service (:class:`flightsvc.service.FlightService` with ``replay=``) then, before
 each frame ``t_k``, takes from a :class:`Playback` every telemetry record and command due by
 ``t_k`` (the frames' clock, which :mod:`flightsvc.recording` writes the tlog on):
 

@@ -15,15 +15,19 @@ One :class:`ServiceStats` per service holds everything:
   worker thread, a simulated camera's rendering), so a reader can tell where the CPU goes.
 
 :meth:`ServiceStats.snapshot` is the small JSON-ready dict for the health message (p50/p99 exact
-over the most recent observations of each stage); :meth:`ServiceStats.render_prometheus` is the
-text exposition format 0.0.4; :func:`serve_prometheus` serves it on ``GET /metrics``.
-:func:`scrape_metrics` and :class:`MetricsReading` read an endpoint back (``flightsvc bench
-service`` takes the service's stage histograms from its child process that way).
+over the most recent observations of each stage). The Prometheus side is ``prometheus_client``:
+each :class:`ServiceStats` owns a fresh ``CollectorRegistry`` (:attr:`ServiceStats.registry`,
+never the global one) whose collector yields the families under their fixed names;
+:meth:`ServiceStats.render_prometheus` is ``generate_latest``, :func:`serve_prometheus` serves
+``make_wsgi_app`` on a threaded ``wsgiref`` server, and :func:`scrape_metrics` /
+:class:`MetricsReading` read an endpoint back (``flightsvc bench service`` takes the service's
+stage histograms from its child process that way).
 
 Threads: every method may be called from any thread (the perception worker observes from its own
 thread while the event loop renders). Histograms and the registry take a short lock per call, so a
 reader never sees a half-applied observation (the ``+Inf`` bucket always equals the count).
-Collectors run on the thread that asks for the snapshot or the exposition (the event loop).
+Collectors run on the thread that asks for the snapshot or the exposition, except that a scrape
+(an HTTP thread) runs them on the event loop that entered the endpoint.
 
 Importing this module does nothing but define things.
 """
@@ -32,17 +36,28 @@ from __future__ import annotations
 
 import asyncio
 import bisect
+import concurrent.futures
 import contextlib
 import ipaddress
 import logging
 import math
 import re
+import socket
 import threading
 import time
+import urllib.request
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
+from socketserver import TCPServer, ThreadingMixIn
 from types import TracebackType
-from typing import Final, Self
+from typing import Any, Final, Self
+from wsgiref.simple_server import WSGIRequestHandler, WSGIServer
+
+from prometheus_client import CollectorRegistry, generate_latest, make_wsgi_app
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
+from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
+from prometheus_client.parser import text_string_to_metric_families
+from prometheus_client.registry import Collector
 
 from perception.types import TrackState
 
@@ -50,6 +65,7 @@ __all__ = [
     "BUCKET_BOUNDS_MS",
     "CONTENT_TYPE",
     "DEFAULT_COUNTERS",
+    "DEFAULT_HOST",
     "DEFAULT_STAGES",
     "DEFAULT_WINDOW",
     "HistogramSnapshot",
@@ -265,8 +281,13 @@ class LatencyHistogram:
 
 DEFAULT_STAGES: Final[tuple[str, ...]] = (
     "capture",          # frame (and events) taken from the source
-    "events",           # event packet → tracker input (slicing, voxel grid)
-    "track",            # tracker update
+    "events",           # the frame's event packet assembled
+    "track",            # tracker update (in the perception worker)
+    "voxelise",         # of which: events → voxel patches (trackers that report it)
+    "act",              # result → tracking status, gimbal step, geolocation, MAVLink encode + send
+    "mqtt",             # result → MQTT track message queued
+    "record",           # frame, events, result → recorder queue
+    "record_write",     # one frame written by the recorder thread (PNG, events, tracks)
     "frame_to_status",  # frame timestamp → CAMERA_TRACKING_IMAGE_STATUS sent
     "frame_to_gimbal",  # frame timestamp → gimbal setpoint sent
     "ack",              # command received → its COMMAND_ACK sent
@@ -296,13 +317,19 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
 _PREFIX: Final = "flightsvc_"
 _COUNTER_NAME_RE: Final = re.compile(r"[a-z][a-z0-9_]*")
 _LATENCY: Final = f"{_PREFIX}stage_latency_seconds"
+_INVALID: Final = f"{_PREFIX}stage_latency_invalid_total"
+_LINK_UP: Final = f"{_PREFIX}link_up"
+_TRACKER_STATE: Final = f"{_PREFIX}tracker_state"
+_QUEUE_DEPTH: Final = f"{_PREFIX}queue_depth"
+_CPU: Final = f"{_PREFIX}cpu_seconds_total"
 
 
 class ServiceStats:
-    """The service's metrics registry: named latency stages, counters and gauges.
+    """The service's metrics: named latency stages, counters and gauges.
 
     Stages and counters are fixed at construction (a typo is a ``KeyError``, not a new series);
-    link and queue names are free-form and appear when first set.
+    link and queue names are free-form and appear when first set. :attr:`registry` exports them
+    all to ``prometheus_client``.
     """
 
     def __init__(self, stages: Iterable[str] = DEFAULT_STAGES,
@@ -323,6 +350,11 @@ class ServiceStats:
         self._cpu_s: dict[str, float] = {}
         self._collectors: list[Callable[[], None]] = []
         self._collector_failed: set[int] = set()  # indices of collectors that raised before
+        self._home: tuple[asyncio.AbstractEventLoop, int, float] | None = None  # while served
+        self.registry = CollectorRegistry()
+        """This instance's own registry (never ``prometheus_client.REGISTRY``): everything above,
+        under the names of :meth:`render_prometheus`; collecting it runs the collectors first."""
+        self.registry.register(_Exporter(self))
 
     # --- writing -------------------------------------------------------------------------------
 
@@ -383,9 +415,9 @@ class ServiceStats:
             self._cpu_s[part] = value
 
     def add_collector(self, collect: Callable[[], None]) -> None:
-        """Run ``collect`` before every :meth:`snapshot` and :meth:`render_prometheus` (on the
-        caller's thread) to refresh mirrored counters and gauges. One that raises is logged (with
-        a traceback the first time) and skipped; the snapshot goes on."""
+        """Run ``collect`` before every :meth:`snapshot` and every collection of :attr:`registry`
+        (:meth:`render_prometheus`, a scrape) to refresh mirrored counters and gauges. One that
+        raises is logged (with a traceback the first time) and skipped; the snapshot goes on."""
         self._collectors.append(collect)
 
     # --- reading -------------------------------------------------------------------------------
@@ -408,7 +440,7 @@ class ServiceStats:
         ``count``/``invalid`` are since start; ``p50_ms``/``p99_ms`` are exact over the last
         ``window`` observations of that stage, rounded to the microsecond; ``cpu_s`` to the ms.
         """
-        self._collect()
+        self._run_collectors()
         latency: dict[str, object] = {}
         for name, hist in self._stages.items():
             snap = hist.snapshot()
@@ -421,12 +453,19 @@ class ServiceStats:
                     "cpu_s": {k: round(v, 3) for k, v in self._cpu_s.items()}}
 
     def render_prometheus(self) -> str:
-        """Everything in the Prometheus text exposition format 0.0.4 (metric names: docs/ARCHITECTURE.md).
+        """Everything in the Prometheus text exposition format 0.0.4 (``generate_latest`` of
+        :attr:`registry`; metric names: docs/ARCHITECTURE.md).
 
         Latencies are exported in seconds (Prometheus' base unit), buckets cumulative with the
         ``+Inf`` bucket equal to ``_count``; every counter is ``flightsvc_<name>_total``.
         """
-        self._collect()
+        return generate_latest(self.registry).decode("utf-8")
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _families(self) -> list[Metric]:
+        """The metric families, after the collectors ran (what :attr:`registry` collects)."""
+        self._refresh()
         snaps = [(name, hist.snapshot()) for name, hist in self._stages.items()]
         with self._lock:
             counters = dict(self._counters)
@@ -434,46 +473,61 @@ class ServiceStats:
             queues = dict(self._queues)
             state = self._tracker_state
             cpu = dict(self._cpu_s)
-        lines: list[str] = []
-        _family(lines, _LATENCY, "histogram", "Latency of each service stage in seconds.")
+        latency = HistogramMetricFamily(_LATENCY, "Latency of each service stage in seconds.",
+                                        labels=["stage"])
+        invalid = CounterMetricFamily(_INVALID, "Latency observations refused (NaN, negative or infinite).",
+                                      labels=["stage"])
         for name, snap in snaps:
-            label = f'stage="{_escape_label_value(name)}"'
-            for le, cum in zip(_LE_LABELS, snap.cumulative(), strict=True):
-                lines.append(f'{_LATENCY}_bucket{{{label},le="{le}"}} {cum}')
-            lines.append(f"{_LATENCY}_sum{{{label}}} {_format_value(snap.sum_ms / 1000.0)}")
-            lines.append(f"{_LATENCY}_count{{{label}}} {snap.count}")
-        invalid = f"{_PREFIX}stage_latency_invalid_total"
-        _family(lines, invalid, "counter", "Latency observations refused (NaN, negative or infinite).")
-        lines.extend(f'{invalid}{{stage="{_escape_label_value(n)}"}} {s.invalid}' for n, s in snaps)
-        for name, value in counters.items():
-            metric = f"{_PREFIX}{name}_total"
-            _family(lines, metric, "counter", self._help[name])
-            lines.append(f"{metric} {value}")
+            latency.add_metric([name], list(zip(_LE_LABELS, snap.cumulative(), strict=True)),
+                               snap.sum_ms / 1000.0)
+            invalid.add_metric([name], snap.invalid)
+        out: list[Metric] = [latency, invalid]
+        out.extend(CounterMetricFamily(f"{_PREFIX}{name}_total", self._help[name], value=value)
+                   for name, value in counters.items())
         if links:
-            metric = f"{_PREFIX}link_up"
-            _family(lines, metric, "gauge", "1 while the link is up, 0 while it is down.")
-            lines.extend(f'{metric}{{link="{_escape_label_value(n)}"}} {int(up)}' for n, up in links.items())
-        metric = f"{_PREFIX}tracker_state"
-        _family(lines, metric, "gauge", "1 for the tracker's current state, 0 for the others.")
-        lines.extend(f'{metric}{{state="{s.value}"}} {int(s is state)}' for s in TrackState)
+            out.append(_gauge(_LINK_UP, "1 while the link is up, 0 while it is down.", "link",
+                              {n: float(up) for n, up in links.items()}))
+        out.append(_gauge(_TRACKER_STATE, "1 for the tracker's current state, 0 for the others.", "state",
+                          {s.value: float(s is state) for s in TrackState}))
         if queues:
-            metric = f"{_PREFIX}queue_depth"
-            _family(lines, metric, "gauge", "Items waiting in each bounded queue.")
-            lines.extend(f'{metric}{{queue="{_escape_label_value(n)}"}} {d}' for n, d in queues.items())
+            out.append(_gauge(_QUEUE_DEPTH, "Items waiting in each bounded queue.", "queue", queues))
         if cpu:
-            metric = f"{_PREFIX}cpu_seconds_total"
-            _family(lines, metric, "counter", "CPU time used by each part of the service, seconds.")
-            lines.extend(f'{metric}{{part="{_escape_label_value(n)}"}} {_format_value(v)}'
-                         for n, v in cpu.items())
-        return "\n".join(lines) + "\n"
+            family = CounterMetricFamily(_CPU, "CPU time used by each part of the service, seconds.",
+                                         labels=["part"])
+            for part, seconds in cpu.items():
+                family.add_metric([part], seconds)
+            out.append(family)
+        return out
 
-    # --- internals -----------------------------------------------------------------------------
+    def _serve_on(self, loop: asyncio.AbstractEventLoop | None, timeout_s: float = 5.0) -> None:
+        """While ``loop`` is set, collections from other threads run the collectors on it."""
+        self._home = None if loop is None else (loop, threading.get_ident(), timeout_s)
+
+    def _refresh(self) -> None:
+        """Run the collectors: here, or on the serving event loop when called from another thread
+        (a scrape), waiting at most its timeout (a loop that gives them no turn: the last values)."""
+        home = self._home
+        if home is None or home[1] == threading.get_ident() or not home[0].is_running():
+            self._run_collectors()
+            return
+        done: concurrent.futures.Future[None] = concurrent.futures.Future()
+
+        def run() -> None:
+            if done.set_running_or_notify_cancel():
+                self._run_collectors()
+                done.set_result(None)
+
+        try:
+            home[0].call_soon_threadsafe(run)
+            done.result(home[2])
+        except (RuntimeError, TimeoutError):  # the loop closed or is stuck
+            done.cancel()
 
     def _check_counter(self, name: str) -> None:
         if name not in self._counters:
             raise KeyError(f"unknown counter {name!r}; known: {sorted(self._counters)}")
 
-    def _collect(self) -> None:
+    def _run_collectors(self) -> None:
         for i, collect in enumerate(self._collectors):
             try:
                 collect()
@@ -484,29 +538,26 @@ class ServiceStats:
                         collect, exc_info=first)
 
 
+class _Exporter(Collector):
+    """The one collector in :attr:`ServiceStats.registry`: custom families, so that the names stay
+    what they always were (``flightsvc_<name>_total``, no ``_created`` series)."""
+
+    def __init__(self, stats: ServiceStats) -> None:
+        self._stats = stats
+
+    def collect(self) -> Iterable[Metric]:
+        return self._stats._families()
+
+
+def _gauge(name: str, help_text: str, label: str, values: Mapping[str, float]) -> GaugeMetricFamily:
+    family = GaugeMetricFamily(name, help_text, labels=[label])
+    for key, value in values.items():
+        family.add_metric([key], value)
+    return family
+
+
 def _round_ms(value: float | None) -> float | None:
     return None if value is None else round(value, 3)
-
-
-def _escape_label_value(value: str) -> str:
-    return value.replace("\\", "\\\\").replace("\n", "\\n").replace('"', '\\"')
-
-
-def _escape_help(text: str) -> str:
-    return text.replace("\\", "\\\\").replace("\n", "\\n")
-
-
-def _family(lines: list[str], name: str, kind: str, help_text: str) -> None:
-    lines.append(f"# HELP {name} {_escape_help(help_text)}")
-    lines.append(f"# TYPE {name} {kind}")
-
-
-def _format_value(value: float) -> str:
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "+Inf" if value > 0 else "-Inf"
-    return repr(float(value))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -559,37 +610,66 @@ def parse_metrics_endpoint(value: str) -> MetricsEndpoint:
 
 
 # ------------------------------------------------------------------------------------------------
-# the HTTP endpoint
+# the HTTP endpoint: prometheus_client's WSGI app on a threaded wsgiref server
 
-CONTENT_TYPE: Final = "text/plain; version=0.0.4; charset=utf-8"
-MAX_REQUEST_BYTES: Final = 8192
-"""Longest request head (request line + headers) read; longer gets 431."""
-
-_REASONS: Final = {200: "OK", 400: "Bad Request", 404: "Not Found", 405: "Method Not Allowed",
-                   408: "Request Timeout", 431: "Request Header Fields Too Large",
-                   500: "Internal Server Error", 503: "Service Unavailable"}
-_TOKEN_RE: Final = re.compile(r"[!#$%&'*+\-.^_`|~0-9A-Za-z]+")
-_VERSION_RE: Final = re.compile(r"HTTP/1\.[0-9]")
+CONTENT_TYPE: Final = CONTENT_TYPE_PLAIN_0_0_4
+"""What a plain ``GET /metrics`` answers with (``text/plain; version=0.0.4; charset=utf-8``)."""
+DEFAULT_HOST: Final = "127.0.0.1"
+"""Where :func:`serve_prometheus` listens when given no host (``""``): loopback, never every interface."""
 
 
-def _response(status: int, body: bytes = b"", content_type: str = "text/plain; charset=utf-8",
-              extra: tuple[str, ...] = ()) -> bytes:
-    if not body and status != 200:
-        body = f"{status} {_REASONS[status]}\n".encode()
-    head = [f"HTTP/1.1 {status} {_REASONS[status]}", f"Content-Type: {content_type}",
-            f"Content-Length: {len(body)}", "Connection: close", *extra]
-    return ("\r\n".join(head) + "\r\n\r\n").encode("ascii") + body
+class _Handler(WSGIRequestHandler):
+    """``wsgiref``'s handler with the server's socket timeout and its log at debug level."""
+
+    def setup(self) -> None:
+        if isinstance(self.server, _Server):
+            self.request.settimeout(self.server.client_timeout_s)
+        super().setup()
+
+    def log_message(self, format: str, *args: Any) -> None:
+        log.debug("metrics client %s: %s", self.address_string(), format % args)
+
+
+class _Server(ThreadingMixIn, WSGIServer):
+    """A daemon thread per connection, at most ``max_clients`` at once (more are closed unanswered)."""
+
+    daemon_threads = True
+
+    def __init__(self, address: tuple[str, int], family: socket.AddressFamily, timeout_s: float,
+                 max_clients: int) -> None:
+        self.address_family = family
+        self.client_timeout_s = timeout_s
+        self._slots = threading.BoundedSemaphore(max_clients)
+        super().__init__(address, _Handler)
+
+    def server_bind(self) -> None:  # HTTPServer's, without its reverse DNS lookup of the address
+        TCPServer.server_bind(self)
+        self.server_name, self.server_port = str(self.server_address[0]), int(self.server_address[1])
+        self.setup_environ()
+
+    def verify_request(self, *_: Any) -> bool:
+        return self._slots.acquire(blocking=False)
+
+    def process_request_thread(self, *args: Any) -> None:
+        try:
+            super().process_request_thread(*args)
+        finally:
+            self._slots.release()
+
+    def handle_error(self, _request: object, client_address: Any) -> None:
+        # called in the handler's except block: a client that timed out or went away
+        log.debug("metrics client %s dropped", client_address, exc_info=True)  # noqa: LOG014
 
 
 class PrometheusServer:
-    """``GET /metrics`` → :meth:`ServiceStats.render_prometheus`, one request per connection.
+    """``GET /metrics`` → :attr:`ServiceStats.registry`, answered by ``prometheus_client.make_wsgi_app``
+    (any path but ``/favicon.ico``; other methods than GET/OPTIONS get 405; OpenMetrics or gzip
+    when the scraper asks for them).
 
     Use as an async context manager: entering binds (an ``OSError`` if it cannot: the flag was
-    asked for, so that is a start-up error); leaving stops listening and drops open connections.
-    In between nothing raises out of it: each connection is served by its own handler that never
-    lets an exception escape. Other paths get 404, other methods 405, a malformed request 400,
-    a head over :data:`MAX_REQUEST_BYTES` 431, a client too slow to send its request within
-    ``timeout_s`` 408; more than ``max_clients`` connections at once get 503.
+    asked for, so that is a start-up error) and serves on a daemon thread per connection; leaving
+    stops listening. A client silent for ``timeout_s`` is dropped; connections past
+    ``max_clients`` at once are closed unanswered.
     """
 
     def __init__(self, stats: ServiceStats, host: str, port: int, *, timeout_s: float = 5.0,
@@ -599,25 +679,37 @@ class PrometheusServer:
         if not timeout_s > 0 or max_clients < 1:
             raise ValueError("timeout_s must be > 0 and max_clients >= 1")
         self._stats = stats
-        self._host = host
+        self._host = host or DEFAULT_HOST
         self._port = port
         self._timeout_s = timeout_s
         self._max_clients = max_clients
-        self._server: asyncio.Server | None = None
-        self._clients: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
-        self.requests = 0
-        """Requests answered (any status)."""
+        self._server: _Server | None = None
 
     @property
     def port(self) -> int:
         """The bound port (the real one when 0 was asked for)."""
-        if self._server is None or not self._server.sockets:
+        return int(self._listening().server_address[1])
+
+    @property
+    def host(self) -> str:
+        """The bound address (:data:`DEFAULT_HOST` when the host given was empty)."""
+        return str(self._listening().server_address[0])
+
+    def _listening(self) -> _Server:
+        if self._server is None:
             raise RuntimeError("the metrics server is not listening")
-        return int(self._server.sockets[0].getsockname()[1])
+        return self._server
 
     async def __aenter__(self) -> Self:
-        self._server = await asyncio.start_server(self._handle, self._host, self._port,
-                                                  limit=MAX_REQUEST_BYTES)
+        loop = asyncio.get_running_loop()
+        family, *_, address = (await loop.getaddrinfo(self._host, self._port, type=socket.SOCK_STREAM,
+                                                      flags=socket.AI_PASSIVE))[0]
+        server = _Server((str(address[0]), self._port), family, self._timeout_s, self._max_clients)
+        server.set_app(make_wsgi_app(self._stats.registry))
+        self._stats._serve_on(loop, self._timeout_s)
+        self._server = server
+        threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
+                         name=f"metrics-{self.port}", daemon=True).start()
         log.info("Prometheus metrics on http://%s/metrics", MetricsEndpoint(self._host, self.port))
         return self
 
@@ -626,87 +718,17 @@ class PrometheusServer:
         server, self._server = self._server, None
         if server is None:
             return
-        server.close()
-        # abort, not cancel: each handler then finishes normally on the lost connection
-        for writer in self._clients.values():
-            writer.transport.abort()
-        if self._clients:
-            await asyncio.wait(list(self._clients), timeout=self._timeout_s)
-        await server.wait_closed()
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        if task is None:  # asyncio runs every client callback in a task
-            raise RuntimeError("metrics handler outside a task")
-        clean = False
-        busy = len(self._clients) >= self._max_clients
-        self._clients[task] = writer
         try:
-            if busy:
-                response: bytes | None = _response(503, extra=("Retry-After: 1",))
-            else:
-                try:
-                    async with asyncio.timeout(self._timeout_s):
-                        head = await self._read_head(reader)
-                except TimeoutError:
-                    response = _response(408)
-                else:
-                    response = self._respond(head) if isinstance(head, str) else head
-            if response is not None:
-                self.requests += 1
-                writer.write(response)
-                async with asyncio.timeout(self._timeout_s):
-                    await writer.drain()
-                    # lingering close: FIN after the response, then discard whatever the client
-                    # still sends until it closes; closing with unread bytes would send a reset
-                    # that can destroy the response before the client has read it
-                    if writer.can_write_eof():
-                        writer.write_eof()
-                    while await reader.read(4096):
-                        pass
-            writer.close()
-            clean = True
-        except OSError as exc:  # includes ConnectionError and TimeoutError (a client that stops reading)
-            log.debug("metrics client dropped: %r", exc)
-        except Exception:
-            log.exception("metrics request failed")
+            await asyncio.to_thread(server.shutdown)  # the loop keeps running scrapes' collectors
         finally:
-            del self._clients[task]
-            if not clean:
-                writer.transport.abort()
-
-    @staticmethod
-    async def _read_head(reader: asyncio.StreamReader) -> str | bytes | None:
-        """The request head as text, a ready error response, or ``None`` (closed, nothing to answer)."""
-        try:
-            raw = await reader.readuntil(b"\r\n\r\n")
-        except asyncio.LimitOverrunError:
-            return _response(431)
-        except asyncio.IncompleteReadError as exc:
-            return _response(400) if exc.partial.strip() else None
-        return raw.lstrip(b"\r\n").decode("latin-1")
-
-    def _respond(self, head: str) -> bytes:
-        parts = head.split("\r\n", 1)[0].split(" ")
-        if len(parts) != 3 or not _TOKEN_RE.fullmatch(parts[0]) or not _VERSION_RE.fullmatch(parts[2]) \
-                or not parts[1].startswith("/"):
-            return _response(400)
-        method, target, _ = parts
-        if method != "GET":
-            return _response(405, extra=("Allow: GET",))
-        if target.split("?", 1)[0] != "/metrics":
-            return _response(404)
-        try:
-            body = self._stats.render_prometheus().encode()
-        except Exception:
-            log.exception("rendering the metrics failed")
-            return _response(500)
-        return _response(200, body, CONTENT_TYPE)
+            server.server_close()
+            self._stats._serve_on(None)
 
 
 def serve_prometheus(stats: ServiceStats, host: str, port: int, *, timeout_s: float = 5.0,
                      max_clients: int = 8) -> PrometheusServer:
-    """The Prometheus endpoint for ``stats`` on ``host:port`` (0 = a free port), to enter::
+    """The Prometheus endpoint for ``stats`` on ``host:port`` (0 = a free port; an empty host is
+    :data:`DEFAULT_HOST`, loopback), to enter::
 
         async with serve_prometheus(stats, endpoint.host, endpoint.port) as metrics:
             log.info("scrape http://%s:%d/metrics", endpoint.host, metrics.port)
@@ -718,31 +740,21 @@ def serve_prometheus(stats: ServiceStats, host: str, port: int, *, timeout_s: fl
 # ------------------------------------------------------------------------------------------------
 # reading an endpoint back
 
-_SAMPLE_RE: Final = re.compile(r"([a-zA-Z_:][a-zA-Z0-9_:]*)(?:\{(.*)\})? (\S+)")
-_LABEL_RE: Final = re.compile(r'([a-zA-Z_][a-zA-Z0-9_]*)="((?:[^"\\]|\\.)*)"(?:,|$)')
-
-
-def _unescape_label_value(text: str) -> str:
-    return re.sub(r"\\(.)", lambda m: "\n" if m[1] == "n" else m[1], text)
+_LE_VALUES: Final = {float(le): i for i, le in enumerate(_LE_LABELS)}
 
 
 class MetricsReading:
     """One scrape of a ``flightsvc`` endpoint (the text of :meth:`ServiceStats.render_prometheus`),
-    parsed: counters, stage histograms, links, tracker state and CPU seconds by part.
+    parsed with ``prometheus_client.parser``: counters, stage histograms, links, tracker state and
+    CPU seconds by part.
 
-    ``ValueError`` for a line that is not a comment or a sample.
+    ``ValueError`` for text that is not the Prometheus text format.
     """
 
     def __init__(self, text: str) -> None:
-        self.samples: list[tuple[str, dict[str, str], float]] = []
-        for line in text.splitlines():
-            if not line or line.startswith("#"):
-                continue
-            m = _SAMPLE_RE.fullmatch(line)
-            if m is None:
-                raise ValueError(f"not a Prometheus sample line: {line!r}")
-            labels = {k: _unescape_label_value(v) for k, v in _LABEL_RE.findall(m[2] or "")}
-            self.samples.append((m[1], labels, float(m[3])))
+        self.samples: list[tuple[str, dict[str, str], float]] = [
+            (s.name, s.labels, s.value) for family in text_string_to_metric_families(text)
+            for s in family.samples]
 
     def _values(self, name: str, label: str) -> dict[str, float]:
         return {labels[label]: v for n, labels, v in self.samples if n == name and label in labels}
@@ -757,51 +769,52 @@ class MetricsReading:
 
     def histogram(self, stage: str) -> HistogramSnapshot:
         """A stage's histogram (per-bucket counts from the cumulative ones; no recent window)."""
-        cumulative: dict[str, int] = {}
+        cumulative: dict[int, int] = {}
         count = sum_s = None
         for n, labels, value in self.samples:
             if labels.get("stage") != stage:
                 continue
             if n == f"{_LATENCY}_bucket":
-                cumulative[labels["le"]] = int(value)
+                i = _LE_VALUES.get(float(labels["le"]))
+                if i is not None:
+                    cumulative[i] = int(value)
             elif n == f"{_LATENCY}_count":
                 count = int(value)
             elif n == f"{_LATENCY}_sum":
                 sum_s = value
-        if count is None or sum_s is None or set(cumulative) != set(_LE_LABELS):
+        if count is None or sum_s is None or len(cumulative) != len(_LE_LABELS):
             raise KeyError(f"no complete histogram for stage {stage!r} in the scrape")
-        cum = [cumulative[le] for le in _LE_LABELS]
+        cum = [cumulative[i] for i in range(len(_LE_LABELS))]
         per_bucket = tuple(c - p for c, p in zip(cum, [0, *cum[:-1]], strict=True))
-        invalid = self._values(f"{_PREFIX}stage_latency_invalid_total", "stage").get(stage, 0.0)
+        invalid = self._values(_INVALID, "stage").get(stage, 0.0)
         return HistogramSnapshot(per_bucket, count, sum_s * 1000.0, int(invalid), ())
 
     def links(self) -> dict[str, bool]:
-        return {k: v != 0 for k, v in self._values(f"{_PREFIX}link_up", "link").items()}
+        return {k: v != 0 for k, v in self._values(_LINK_UP, "link").items()}
 
     def tracker_state(self) -> TrackState | None:
-        states = [k for k, v in self._values(f"{_PREFIX}tracker_state", "state").items() if v]
+        states = [k for k, v in self._values(_TRACKER_STATE, "state").items() if v]
         return TrackState(states[0]) if len(states) == 1 else None
 
     def cpu_seconds(self) -> dict[str, float]:
-        return self._values(f"{_PREFIX}cpu_seconds_total", "part")
+        return self._values(_CPU, "part")
+
+
+_OPENER: Final = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # never via a proxy
+
+
+def _fetch(url: str, timeout_s: float) -> str:
+    with _OPENER.open(url, timeout=timeout_s) as response:  # HTTPError (an OSError) unless 2xx
+        if response.status != 200:
+            raise OSError(f"{url} answered {response.status} {response.reason}")
+        body: bytes = response.read()
+    return body.decode("utf-8")
 
 
 async def scrape_metrics(host: str, port: int, *, timeout_s: float = 5.0) -> MetricsReading:
     """``GET http://host:port/metrics`` and parse it; ``OSError`` (``TimeoutError`` included) when
     the endpoint cannot be reached or answers with anything but 200."""
+    url = f"http://{MetricsEndpoint(host, port)}/metrics"
     async with asyncio.timeout(timeout_s):
-        reader, writer = await asyncio.open_connection(host, port)
-        try:
-            writer.write(f"GET /metrics HTTP/1.1\r\nHost: {MetricsEndpoint(host, port)}\r\n"
-                         "Connection: close\r\n\r\n".encode("ascii"))
-            await writer.drain()
-            raw = await reader.read()
-        finally:
-            writer.close()
-            with contextlib.suppress(OSError):
-                await writer.wait_closed()
-    head, _, body = raw.partition(b"\r\n\r\n")
-    status = head.split(b"\r\n", 1)[0].split(b" ")
-    if len(status) < 2 or status[1] != b"200":
-        raise OSError(f"metrics endpoint {host}:{port} answered {head[:60]!r}")
-    return MetricsReading(body.decode("utf-8"))
+        text = await asyncio.to_thread(_fetch, url, timeout_s)
+    return MetricsReading(text)

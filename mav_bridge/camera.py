@@ -218,6 +218,11 @@ class CameraConfig:
     stream_on_track: bool = False           # start 275 at the default rate on TRACK_* if nobody asked
     duplicate_window_us: int = 3_000_000
     allowed_system_ids: frozenset[int] | None = None  # None: accept commands from any sysid
+    fresh_result_spacing: float = 0.95
+    """A fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
+    poll once this fraction of the stream's interval has passed since the last one, instead of
+    waiting for the stream's next slot: the requested rate is kept (at most 1/0.95 of it) and the
+    result is not delayed by up to a whole interval. 1.0: strictly on the stream's schedule."""
 
     def __post_init__(self) -> None:
         if not 100 <= self.component_id <= 105:
@@ -235,6 +240,8 @@ class CameraConfig:
             raise ValueError("need 0 < min_stream_interval_us <= max_stream_interval_us")
         if not self.min_stream_interval_us <= self.default_stream_interval_us <= self.max_stream_interval_us:
             raise ValueError("default_stream_interval_us must lie within [min, max]")
+        if not 0.5 <= self.fresh_result_spacing <= 1.0:
+            raise ValueError(f"fresh_result_spacing must be in [0.5, 1], got {self.fresh_result_spacing}")
 
     @property
     def cap_flags(self) -> int:
@@ -266,6 +273,9 @@ class _Stream:
     interval_us: int
     next_due_us: int
     auto: bool = False
+    last_sent_us: int | None = None
+    fresh: bool = False
+    """A new result arrived since the last message of this stream."""
 
 
 @dataclass(slots=True)
@@ -363,12 +373,20 @@ class CameraComponent:
 
     # ---------------------------------------------------------------------------- app inputs
     def update_track(self, status: TrackStatusInput) -> None:
-        """Latest tracker state; the next CAMERA_TRACKING_IMAGE_STATUS is built from it."""
+        """Latest tracker state; the next CAMERA_TRACKING_IMAGE_STATUS is built from it (sent at the
+        next :meth:`poll` when ``fresh_result_spacing`` of the stream's interval has passed)."""
         self._track = status
+        self._mark_fresh(MsgId.CAMERA_TRACKING_IMAGE_STATUS)
 
     def update_geo(self, geo: GeoStatusInput | None) -> None:
         """Latest target geolocation (``None``: unknown). Hook for the geolocation stage."""
         self._geo = geo
+        self._mark_fresh(MsgId.CAMERA_TRACKING_GEO_STATUS)
+
+    def _mark_fresh(self, msg_id: int) -> None:
+        stream = self._streams.get(msg_id)
+        if stream is not None:
+            stream.fresh = True
 
     def drain_requests(self) -> list[OperatorRequest]:
         """Operator requests accepted since the last call, oldest first."""
@@ -399,12 +417,19 @@ class CameraComponent:
         if self._next_heartbeat_us is None or now_us >= self._next_heartbeat_us:
             out.append(self._sent(heartbeat()))
             self._next_heartbeat_us = _advance(self._next_heartbeat_us, interval, now_us)
+        spacing = self.config.fresh_result_spacing
         for msg_id, stream in self._streams.items():
-            if now_us >= stream.next_due_us:
-                stream.next_due_us = _advance(stream.next_due_us, stream.interval_us, now_us)
+            early = (stream.fresh and stream.last_sent_us is not None
+                     and now_us - stream.last_sent_us >= spacing * stream.interval_us)
+            if now_us >= stream.next_due_us or early:
+                # a fresh result sent early re-phases the schedule on it
+                stream.next_due_us = (now_us + stream.interval_us if early and now_us < stream.next_due_us
+                                      else _advance(stream.next_due_us, stream.interval_us, now_us))
                 built = self._build_stream_message(msg_id)
                 if built is not None:
                     out.append(self._sent(built))
+                    stream.last_sent_us = now_us
+                    stream.fresh = False
         return out
 
     # ---------------------------------------------------------------------------- internals

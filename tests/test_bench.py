@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from flightsvc.bench import bench_esim
 from flightsvc.cli import main
+from flightsvc.lab.bench import bench_esim
 
 
 def test_bench_esim_reports_consistent_numbers() -> None:
@@ -30,7 +30,7 @@ def test_bench_service_smoke(tmp_path: Path) -> None:
     """A short end-to-end run: fields present and plausible (no assertion on speed)."""
     import asyncio
 
-    from flightsvc.bench_service import ServiceBenchConfig, run_service_bench
+    from flightsvc.lab.bench_service import ServiceBenchConfig, run_service_bench
 
     cfg = ServiceBenchConfig(seconds=3.0, width=160, height=120, fps=20.0, tracker="csrt",
                              lead_s=3.0, command_scene_s=1.0, settle_s=0.5, progress_s=1.0)
@@ -69,7 +69,7 @@ def test_bench_service_smoke(tmp_path: Path) -> None:
 
 
 def test_bench_service_config_sources() -> None:
-    from flightsvc.bench_service import ServiceBenchConfig
+    from flightsvc.lab.bench_service import ServiceBenchConfig
 
     with pytest.raises(ValueError, match="source must be"):
         ServiceBenchConfig(source="camera")
@@ -87,7 +87,7 @@ def test_bench_service_replay_smoke(tmp_path: Path) -> None:
     recorded true box, the service tracks it; fields present and plausible (no speed asserted)."""
     import asyncio
 
-    from flightsvc.bench_service import BenchError, ServiceBenchConfig, run_service_bench
+    from flightsvc.lab.bench_service import BenchError, ServiceBenchConfig, run_service_bench
 
     rec = tmp_path / "rec"
     assert main(["sim", "record", str(rec), "--size", "160x120", "--fps", "20", "--duration", "6",

@@ -11,15 +11,15 @@ import pytest
 import torch
 
 from flightsvc.cli import main
-from flightsvc.trackers import make_tracker, shipped_box_net
-from flightsvc.train import read_weights
-from flightsvc.train_box import (
+from flightsvc.lab.train import read_weights
+from flightsvc.lab.train_box import (
     BoxSequence,
     BoxTrainConfig,
     box_train_specs,
     fit_box_net,
     sample_box_batch,
 )
+from flightsvc.trackers import make_tracker, shipped_box_net
 from perception.tracking.box_net import BoxNet, BoxNetConfig, box_input
 from perception.tracking.fusion import FusionConfig, FusionTracker
 from perception.tracking.fusion_net import FusionNet

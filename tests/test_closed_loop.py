@@ -9,8 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from flightsvc.closed_loop import loop_metrics, run_closed_loop
-from flightsvc.component import FrameRecord
+from flightsvc.lab.closed_loop import FlightRecord, loop_metrics, run_closed_loop
 from flightsvc.trackers import make_tracker
 from mav_bridge.geo import ned_offset_to_latlon
 from perception.tracking import Tracker
@@ -18,8 +17,8 @@ from perception.types import BoxPx, Observation, TrackResult, TrackState
 from sim.mock_autopilot import Flavour
 
 
-def _rec(t_s: float, u: float | None) -> FrameRecord:
-    return FrameRecord(
+def _rec(t_s: float, u: float | None) -> FlightRecord:
+    return FlightRecord(
         t_us=round(t_s * 1e6), truth_box=None,
         truth_centre_px=None if u is None else (u, 49.5), truth_offset_ned_m=None, track_box=None,
         state=TrackState.TRACKING, gimbal_pitch_rad=0.0, gimbal_yaw_rad=0.0, process_ms=0.0,

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flightsvc.component import ComponentConfig, FlightService
-from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.io.sequence import open_sequence
-from flightsvc.synthetic import gimbal_attitude_from_state
+from flightsvc.lab.synthetic import gimbal_attitude_from_state
+from flightsvc.lab.synthetic_driver import SyntheticSource
+from flightsvc.service import ComponentConfig, FlightService
 from mav_bridge import GimbalState
 
 

@@ -2,20 +2,30 @@
 
 from __future__ import annotations
 
-import dataclasses
+import logging
+import math
 from pathlib import Path
 
 import pytest
 
 from flightsvc.config import (
+    REMOVED_KEYS,
     Config,
     ConfigError,
     apply_overrides,
+    component_config,
     dump_toml,
     load_config,
+    log_settings,
+    metrics_endpoint,
+    mqtt_config,
     parse_config,
 )
+from flightsvc.mqtt import MqttConfig as MqttClientConfig
+from flightsvc.service import ComponentConfig
+from flightsvc.trackers import make_tracker, preset_config
 from mav_bridge.gimbal import GimbalFlavour
+from perception.tracking.fusion import FusionTracker
 
 FULL = """
 [mavlink]
@@ -44,7 +54,6 @@ url = "mqtts://broker.local:8883"
 vehicle = "uav-7"
 username = "ops"
 password = "s3cret"
-tls = true
 
 [record]
 dir = "/var/flights"
@@ -67,7 +76,8 @@ def test_defaults_need_no_file() -> None:
     assert cfg.mavlink.url == "udpout://127.0.0.1:14550" and cfg.mavlink.flavour is None
     assert cfg.source.driver == "synthetic" and dict(cfg.source.options) == {}
     assert cfg.mqtt.url is None and cfg.record.dir is None and cfg.metrics.listen is None
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    assert cfg.tracker.name == "fusion" and dict(cfg.tracker.options) == {}  # the best measured tracker
+    with pytest.raises(AttributeError):
         cfg.mavlink.url = "x"  # type: ignore[misc]
     with pytest.raises(TypeError):
         cfg.source.options["x"] = 1  # type: ignore[index]
@@ -112,20 +122,41 @@ def test_overrides_convert_cli_strings() -> None:
     ("[mavlink]\nurll = 'x'", "mavlink.urll", "unknown key"),
     ("[mavlinc]\nurl = 'x'", "mavlinc", "unknown section"),
     ("[mavlink]\nsysid = '7'", "mavlink.sysid", "expected an integer, got string '7'"),
-    ("[mavlink]\nsysid = 300", "mavlink.sysid", "must be in 1..255"),
-    ("[mavlink]\ncompid = 99", "mavlink.compid", "must be in 100..105"),
+    ("[mavlink]\nsysid = 300", "mavlink.sysid", r"300 is out of range \[1, 255\]"),
+    ("[mavlink]\ncompid = 99", "mavlink.compid", r"99 is out of range \[100, 105\]"),
+    ("[mavlink]\nallow_sysids = [1, 0]", "mavlink.allow_sysids[1]", r"0 is out of range \[1, 255\]"),
+    ("[mavlink]\nsysid = 7.0", "mavlink.sysid", "expected an integer, got float 7.0"),
     ("[mavlink]\nurl = 'http://x'", "mavlink.url", "udpin"),
     ("[mavlink]\nflavour = 'inav'", "mavlink.flavour", "expected 'auto' or one of"),
     ("[mavlink]\nallow_sysids = [1, 'a']", "mavlink.allow_sysids[1]", "expected an integer"),
     ("[gimbal]\nrate_hz = true", "gimbal.rate_hz", "expected a number, got boolean True"),
-    ("[gimbal]\nkp = -1.0", "gimbal.kp", "must be >= 0"),
+    ("[gimbal]\nkp = -1.0", "gimbal.kp", r"-1.0 is out of range \[0, inf\)"),
+    ("[gimbal]\nkd = inf", "gimbal.kd", "must be finite, got inf"),
+    ("[gimbal]\nki = nan", "gimbal.ki", r"nan is out of range \[0, inf\)"),
+    ("[gimbal]\nrate_hz = 10", "gimbal.rate_hz", r"10 is out of range \[20, 50\]"),
+    ("[gimbal]\nmax_rate_deg_s = 0", "gimbal.max_rate_deg_s", r"0 is out of range \(0, inf\)"),
+    ("[health]\ninterval_s = -1", "health.interval_s", r"-1 is out of range \(0, inf\)"),
+    ("[record]\ndir = 3", "record.dir", "expected a path"),
     ("[source]\ndriver = 'nosuch'", "source.driver", "unknown driver 'nosuch'"),
     ("[source]\noptions = 3", "source.options", "expected a table"),
     ("[tracker]\nname = 'sift'", "tracker.name", "unknown tracker 'sift'"),
+    ("[tracker]\nname = 'fusion:interp=2'", "tracker.name", r"fusion: interp=2 is out of range \(0, 1\]"),
+    ("[tracker]\nname = 'fusion:interp=0.1'\n[tracker.options]\nmin_psr = 3", "tracker.name", "use one"),
+    ("[tracker.options]\nbox_authority = -1", "tracker.options.box_authority",
+     r"fusion: box_authority=-1 is out of range \[0, 1\]"),
+    ("[tracker.options]\nmin_psr = 'abc'", "tracker.options.min_psr",
+     "fusion: min_psr='abc' is not a number"),
+    ("[tracker.options]\ncrop_px = 96.0", "tracker.options.crop_px", "crop_px=96.0 is not an integer"),
+    ("[tracker.options]\nbogus = 1", "tracker.options.bogus", "fusion: unknown option 'bogus'"),
+    ("[tracker]\nname = 'kcf'\n[tracker.options]\ninterp = 0.1", "tracker.options.interp",
+     "takes no options"),
+    ("[tracker]\nmode = 'frames'", "tracker.mode", r"unknown key \(known in \[tracker\]: name, options\)"),
     ("[mqtt]\nurl = 'tcp://h:1'", "mqtt.url", "expected mqtt://HOST"),
-    ("[mqtt]\nvehicle = 'a/b'", "mqtt.vehicle", "one MQTT topic level"),
-    ("[mqtt]\npassword = 'p'", "mqtt.password", "needs mqtt.username"),
-    ("[log]\nlevel = 'LOUD'", "log.level", "expected one of DEBUG"),
+    ("[mqtt]\nurl = 'mqtt://h:70000'", "mqtt.url", "port must be a number 1..65535"),
+    ("[mqtt]\nvehicle = 'a/b'", "mqtt.vehicle", "must be one topic level"),
+    ("[mqtt]\npassword = 'p'", "mqtt.password", "password given without a username"),
+    ("[mqtt]\nurl = 'mqtt://h'\nca_file = 'ca.pem'", "mqtt.ca_file", "needs TLS: an mqtts:// url"),
+    ("[log]\nlevel = 'LOUD'", "log.level", "expected one of .*'DEBUG'.*, got string 'LOUD'"),
     ("[metrics]\nlisten = 'host:70000'", "metrics.listen", "port must be a number 1..65535"),
     ("[metrics]\nlisten = '9108'", "metrics.listen", "expected HOST:PORT"),
     ("[health]\nprometheus_port = 9108", "health.prometheus_port", "unknown key"),
@@ -172,4 +203,153 @@ def test_component_config_takes_the_values() -> None:
     comp = component_config(cfg)
     assert comp.component_id == 102 and comp.allowed_system_ids == frozenset({4})
     assert comp.gains.kp == 2.0 and abs(comp.max_rate_rad_s - 1.5707963) < 1e-6
-    assert comp.tracker == "csrt" and comp.flavour is None
+    assert comp.tracker == "fusion" and comp.flavour is None
+
+
+@pytest.mark.parametrize(("text", "key", "instead"), [
+    ("[mqtt]\nurl = 'mqtts://b:8883'\ntls = true", "mqtt.tls", "mqtts://HOST"),
+    ("[record]\nevents_flush_interval_ms = 50.0", "record.events_flush_interval_ms", "200 ms"),
+])
+def test_removed_keys_say_what_replaced_them(text: str, key: str, instead: str) -> None:
+    with pytest.raises(ConfigError, match=f"was removed: .*{instead}") as ei:
+        parse_config(text)
+    assert ei.value.key == key
+    with pytest.raises(ConfigError, match="was removed") as ei:
+        apply_overrides(Config(), {key: "1"})
+    assert ei.value.key == key
+    assert set(REMOVED_KEYS) == {"mqtt.tls", "record.events_flush_interval_ms"}
+
+
+def test_tracker_options_reach_the_tracker() -> None:
+    cfg = parse_config("[tracker]\nname = 'frames-random'\n[tracker.options]\n"
+                       "interp = 0.02\ncrop_px = 96\nbox_refine = false\nmin_psr = 3\n")
+    assert dict(cfg.tracker.options) == {"interp": 0.02, "crop_px": 96, "box_refine": False, "min_psr": 3.0}
+    assert isinstance(cfg.tracker.options["min_psr"], float)  # typed by the tracker's option types
+    spec = component_config(cfg).tracker
+    assert spec == "frames-random:interp=0.02,crop_px=96,box_refine=false,min_psr=3.0"
+    tracker = make_tracker(spec)
+    assert isinstance(tracker, FusionTracker)
+    c = tracker.config
+    assert (c.mode, c.interp, c.crop_px, c.box_refine, c.min_psr) == ("frames", 0.02, 96, False, 3.0)
+    # an old file's NAME:key=value,... name is the same config
+    old = parse_config("[tracker]\nname = 'frames-random:interp=0.02,crop_px=96,box_refine=false,min_psr=3'")
+    assert old == cfg
+    # overrides: options typed from CLI strings; a new tracker name starts from its own preset
+    over = apply_overrides(cfg, {"tracker.options.interp": "0.05", "tracker.options.box_refine": "true"})
+    assert over.tracker.options["interp"] == 0.05 and over.tracker.options["box_refine"] is True
+    other = apply_overrides(cfg, {"tracker.name": "fusion:min_psr=5", "tracker.options.interp": "0.03"})
+    assert other.tracker.name == "fusion" and dict(other.tracker.options) == {"min_psr": 5.0, "interp": 0.03}
+    assert apply_overrides(cfg, {"tracker.name": "csrt"}).tracker.spec == "csrt"
+    with pytest.raises(ConfigError, match=r"interp=7 is out of range") as ei:
+        apply_overrides(cfg, {"tracker.options.interp": "7"})
+    assert ei.value.key == "tracker.options.interp"
+
+
+def _consumers(cfg: Config) -> tuple[object, ...]:
+    """Everything ``flightsvc run`` hands on: the component's and MQTT client's settings, the
+    tracker's config, the driver's name and options, the recording dir, the metrics endpoint and
+    the logging setup."""
+    comp = component_config(cfg)
+    tracker = make_tracker(comp.tracker)
+    return (comp, mqtt_config(cfg), getattr(tracker, "config", None), cfg.source.driver,
+            dict(cfg.source.options), cfg.record.dir, metrics_endpoint(cfg), log_settings(cfg))
+
+
+def test_every_key_reaches_a_consumer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Changing any key of any section changes what a consumer gets: no dead keys."""
+    monkeypatch.delenv("FLIGHTSVC_MAVLINK_KEY", raising=False)
+    key_file = tmp_path / "mav.key"
+    key_file.write_text("ab" * 32)
+    base = apply_overrides(Config(), {"mqtt.url": "mqtts://broker:8883", "mqtt.username": "ops",
+                                      "tracker.name": "fusion-random"})
+    changes: dict[str, object] = {
+        "mavlink.url": "udpin://0.0.0.0:14551", "mavlink.flavour": "px4", "mavlink.sysid": "9",
+        "mavlink.compid": "104", "mavlink.signing_key_file": str(key_file), "mavlink.allow_sysids": "1,2",
+        "source.driver": "replay", "source.options.fps": "12",
+        "tracker.name": "frames-random", "tracker.options.interp": "0.05",
+        "gimbal.rate_hz": "40", "gimbal.kp": "1", "gimbal.ki": "0.5", "gimbal.kd": "0.2",
+        "gimbal.max_integral_rate_rad_s": "0.4", "gimbal.max_rate_deg_s": "30",
+        "gimbal.release_after_lost_s": "9",
+        "mqtt.url": "mqtts://other:8884", "mqtt.vehicle": "uav2", "mqtt.username": "pilot",
+        "mqtt.password": "pw", "mqtt.ca_file": str(tmp_path / "ca.pem"),
+        "record.dir": str(tmp_path / "rec"), "log.json": "true", "log.level": "WARNING",
+        "health.interval_s": "5", "metrics.listen": "127.0.0.1:9108",
+    }
+    fields = {f"{sec}.{key}" for sec in Config.__struct_fields__
+              for key in getattr(base, sec).__struct_fields__}
+    assert fields == {k.rsplit(".", 1)[0] if ".options." in k else k for k in changes}
+    before = _consumers(base)
+    for key, value in changes.items():
+        after = _consumers(apply_overrides(base, {key: value}))
+        assert after != before, f"{key} reaches no consumer"
+
+
+def test_mavlink_gimbal_health_reach_the_component(tmp_path: Path) -> None:
+    (tmp_path / "k").write_text("cd" * 32)
+    cfg = parse_config("[mavlink]\nurl = 'tcpout://10.0.0.2:5760'\nflavour = 'ArduPilot'\nsysid = 4\n"
+                       "compid = 103\nsigning_key_file = 'k'\nallow_sysids = [250]\n"
+                       "[gimbal]\nrate_hz = 30\nkp = 2.0\nki = 1.0\nkd = 0.3\nmax_integral_rate_rad_s = 0.5\n"
+                       "max_rate_deg_s = 90\nrelease_after_lost_s = 4.5\n[health]\ninterval_s = 0.5\n",
+                       base_dir=tmp_path)
+    comp = component_config(cfg)
+    assert (comp.mavlink_url, comp.flavour, comp.system_id, comp.component_id) == (
+        "tcpout://10.0.0.2:5760", GimbalFlavour.ARDUPILOT, 4, 103)
+    assert comp.signing_key == bytes.fromhex("cd" * 32) and comp.allowed_system_ids == frozenset({250})
+    assert comp.gimbal_rate_hz == 30.0 and comp.release_after_lost_s == 4.5
+    g = comp.gains
+    assert (g.kp, g.ki, g.kd, g.max_integral_rate_rad_s) == (2.0, 1.0, 0.3, 0.5)
+    assert comp.gains.derivative_tau_s == ComponentConfig().gains.derivative_tau_s
+    assert math.isclose(comp.max_rate_rad_s, math.radians(90)) and comp.health_interval_s == 0.5
+
+
+def test_defaults_are_the_consumers() -> None:
+    """One source for every default: the config's defaults build the consumers' defaults."""
+    comp, default = component_config(Config()), ComponentConfig()
+    assert comp.mavlink_url == default.mavlink_url and comp.component_id == default.component_id
+    assert comp.gains == default.gains and comp.gimbal_rate_hz == default.gimbal_rate_hz
+    assert comp.max_rate_rad_s == default.max_rate_rad_s
+    assert comp.release_after_lost_s == default.release_after_lost_s
+    assert comp.health_interval_s == default.health_interval_s
+    assert Config().mqtt.vehicle == MqttClientConfig().vehicle
+    assert comp.tracker == "fusion" and make_tracker(comp.tracker).config == preset_config("fusion")  # type: ignore[attr-defined]
+
+
+def test_mqtt_reaches_the_client(tmp_path: Path) -> None:
+    assert mqtt_config(Config()) is None
+    cfg = parse_config("[mqtt]\nurl = 'mqtts://broker.local'\nvehicle = 'uav-7'\nusername = 'ops'\n"
+                       "password = 's3cret'\nca_file = 'ca.pem'\n", base_dir=tmp_path)
+    client = mqtt_config(cfg)
+    assert client is not None
+    assert (client.host, client.port, client.tls, client.vehicle) == ("broker.local", 8883, True, "uav-7")
+    assert (client.username, client.password, client.ca_file) == ("ops", "s3cret", tmp_path / "ca.pem")
+    plain = mqtt_config(parse_config("[mqtt]\nurl = 'mqtt://10.0.0.5:1884'"))
+    assert plain is not None and (plain.host, plain.port, plain.tls) == ("10.0.0.5", 1884, False)
+
+
+def test_source_record_metrics_log_reach_their_consumers(tmp_path: Path) -> None:
+    from flightsvc.drivers import load_driver
+
+    cfg = parse_config("[source]\ndriver = 'synthetic'\n[source.options]\nwidth = 320\nheight = 240\n"
+                       "fps = 12.0\n[record]\ndir = 'rec'\n[metrics]\nlisten = '[::1]:9100'\n"
+                       "[log]\njson = true\nlevel = 'WARNING'\n", base_dir=tmp_path)
+    source = load_driver(cfg.source.driver, **cfg.source.options)  # what `run` does
+    model = source.camera_model()  # type: ignore[attr-defined]
+    assert (model.intrinsics.width, model.intrinsics.height, model.fps) == (320, 240, 12.0)
+    assert cfg.record.dir == tmp_path / "rec"
+    endpoint = metrics_endpoint(cfg)
+    assert endpoint is not None and (endpoint.host, endpoint.port) == ("::1", 9100)
+    assert log_settings(cfg) == (logging.WARNING, True)
+    assert log_settings(cfg, verbose=True) == (logging.DEBUG, True)  # -v wins
+    assert log_settings(Config(), json=True) == (logging.INFO, True)  # --log-json too
+    assert metrics_endpoint(Config()) is None
+
+
+def test_dump_shows_the_effective_tracker_options() -> None:
+    cfg = parse_config("[tracker]\nname = 'frames'\n[tracker.options]\ninterp = 0.02\n")
+    shown = dump_toml(cfg)
+    assert "[tracker.options]\ninterp = 0.02\n" in shown
+    assert "# effective options of tracker 'frames'" in shown
+    assert "#   interp = 0.02\n" in shown and '#   fusion = "features"\n' in shown
+    assert "#   crop_px = 64\n" in shown
+    assert parse_config(shown) == cfg
+    assert "# tracker 'csrt' takes no options" in dump_toml(apply_overrides(cfg, {"tracker.name": "csrt"}))

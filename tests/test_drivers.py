@@ -40,9 +40,9 @@ from flightsvc.drivers import registry as registry_mod
 from flightsvc.drivers.dv import events_from_dv
 from flightsvc.drivers.opencv import InputKind, parse_capture_input
 from flightsvc.drivers.replay import ReplaySource
-from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.errors import FileFormatError
 from flightsvc.io.sequence import open_sequence, write_sequence
+from flightsvc.lab.synthetic_driver import SyntheticSource
 from perception.events import EVENT_DTYPE, EventPacket, make_events
 from perception.types import Frame, Modality
 from sim import GimbalAttitude, SceneSpec, render_sequence
@@ -219,7 +219,7 @@ def test_synthetic_frames_and_events_in_time_order() -> None:
 
 def test_synthetic_clock_origin_arrival_times_cpu_account_and_substeps() -> None:
     from flightsvc.drivers import ArrivalTimedSource, CpuAccountedSource
-    from flightsvc.drivers.synthetic import default_esim_substeps
+    from flightsvc.lab.synthetic_driver import default_esim_substeps
 
     assert [default_esim_substeps(f) for f in (5.0, 20.0, 30.0, 60.0, 240.0)] == [16, 6, 4, 2, 2]
     with pytest.raises(ValueError, match="esim_substeps"):

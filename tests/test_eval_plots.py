@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from flightsvc.cli import main
-from flightsvc.evaluation import SequenceRun, mean_curves, write_plots
+from flightsvc.lab.evaluation import SequenceRun, mean_curves, write_plots
 from perception.metrics import PRECISION_THRESHOLDS_PX, SUCCESS_THRESHOLDS, score_sequence
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -75,7 +75,7 @@ def test_cli_eval_plots_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_paired_difference_mean_se_and_counts() -> None:
-    from flightsvc.evaluation import paired_difference
+    from flightsvc.lab.evaluation import paired_difference
 
     d = paired_difference([0.5, 0.2, 0.4, float("nan")], [0.6, 0.1, 0.7, 0.9])
     diffs = np.array([0.1, -0.1, 0.3])
@@ -89,7 +89,7 @@ def test_paired_difference_mean_se_and_counts() -> None:
 
 
 def test_best_of_takes_the_per_sequence_maximum() -> None:
-    from flightsvc.evaluation import best_of
+    from flightsvc.lab.evaluation import best_of
 
     b = best_of({"a": [0.5, 0.2, 0.4, 0.3], "b": [0.6, 0.1, 0.4, float("nan")], "c": [0.0, 0.9, 0.1, 0.2]})
     # The NaN sequence is left out; the tie on the third goes to the first listed.

@@ -262,15 +262,17 @@ def test_trained_net_beats_random_net_on_held_out_consistency() -> None:
 
 
 def test_bench_smoke() -> None:
-    from flightsvc.bench_tracker import BenchConfig, format_report, run_tracker_bench
+    from flightsvc.lab.bench_tracker import BenchConfig, format_report, run_tracker_bench
 
     cfg = BenchConfig(width=320, height=240, n_updates=4, warmup=1, events_per_s=2e5,
-                      modes=("combined",), opencv=("kcf",))
+                      trackers=("fusion", "kcf"), options={"crop_px": 48})
     report = run_tracker_bench(cfg)
-    assert [t.name for t in report.timings] == ["fusion:combined", "kcf"]
+    assert [t.name for t in report.timings] == ["fusion", "kcf"]
     assert all(t.n == 4 and t.p99_ms >= t.p50_ms > 0 for t in report.timings)
     assert report.events_per_s == pytest.approx(2e5, rel=0.05)
-    assert "fusion:combined" in format_report(report)
+    assert "with crop_px=48" in format_report(report)
+    with pytest.raises(ValueError, match="crop_px"):  # checked by the registry before any timing
+        run_tracker_bench(BenchConfig(trackers=("fusion",), options={"crop_px": 2}))
 
 
 def test_augmentations() -> None:

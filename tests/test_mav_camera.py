@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -288,6 +289,34 @@ def test_set_message_interval_rates(interval_us: int, expected: int) -> None:
     assert acks(rig.send(rig.gcs.cmd(511, 275, -1))) == [(511, ACCEPTED)]
     assert _count_status(rig) == 0
     assert rig.cam.stream_interval_us(275) is None
+
+
+def test_a_fresh_result_goes_out_early_without_raising_the_rate() -> None:
+    rig = Rig()
+    assert acks(rig.send(rig.gcs.cmd(511, 275, 100_000))) == [(511, ACCEPTED)]
+    rig.run(0.35)                                   # on schedule: the stream's phase is set
+    sent_at = []
+    for k in range(40):                             # results every 80 ms, the stream asks 100 ms
+        rig.now_us += 10_000
+        if k % 8 == 0:
+            rig.cam.update_track(TrackStatusInput(rig.now_us, TrackState.ACTIVE, (0.1, 0.1, 0.2, 0.2)))
+        if of_type(rig.poll(), "CAMERA_TRACKING_IMAGE_STATUS"):
+            sent_at.append(rig.now_us)
+    gaps = [b - a for a, b in itertools.pairwise(sent_at)]
+    assert gaps and min(gaps) >= 95_000             # never faster than 0.95 of the interval
+    assert len(sent_at) in (4, 5)                   # 0.4 s at 10 Hz: the requested rate
+    # results that arrive 80 ms apart are each sent at the first poll >= 95 ms after the last one
+    # (not at the stream's old slots): the result waits at most one poll tick past the spacing
+    strict = Rig(CameraConfig(system_id=1, fresh_result_spacing=1.0))
+    assert acks(strict.send(strict.gcs.cmd(511, 275, 100_000))) == [(511, ACCEPTED)]
+    strict.run(0.35)
+    strict.cam.update_track(TrackStatusInput(strict.now_us, TrackState.ACTIVE, (0.1, 0.1, 0.2, 0.2)))
+    assert of_type(strict.poll(), "CAMERA_TRACKING_IMAGE_STATUS") == []  # waits for its slot
+
+
+def test_fresh_result_spacing_is_validated() -> None:
+    with pytest.raises(ValueError, match="fresh_result_spacing"):
+        CameraConfig(fresh_result_spacing=0.2)
 
 
 @pytest.mark.parametrize("interval", [-2, 5, 9_999, 1e12, NAN, 1234.5])

@@ -10,8 +10,8 @@ from typing import Any, TypeVar
 
 import pytest
 
-from flightsvc.component import ComponentConfig, FlightService
-from flightsvc.drivers.synthetic import SyntheticSource
+from flightsvc.lab.synthetic_driver import SyntheticSource
+from flightsvc.service import ComponentConfig, FlightService
 
 mavsdk = pytest.importorskip("mavsdk.asyncio", reason="mavsdk 4.x (native binding) not installed")
 

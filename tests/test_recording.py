@@ -15,9 +15,9 @@ import pytest
 
 from flightsvc.drivers import encode_tlog_record, load_driver, observations, read_tlog
 from flightsvc.drivers.replay import ReplaySource
-from flightsvc.drivers.synthetic import SyntheticSource
-from flightsvc.evaluation import run_tracker
 from flightsvc.io.sequence import open_sequence
+from flightsvc.lab.evaluation import run_tracker
+from flightsvc.lab.synthetic_driver import SyntheticSource
 from flightsvc.recording import Recorder, read_tracks, repair_recording
 from flightsvc.trackers import make_tracker
 from perception.events import EventPacket, make_events

@@ -8,10 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from flightsvc.closed_loop import ClosedLoopResult, loop_metrics
-from flightsvc.component import FrameRecord
-from flightsvc.report import OverlayVideo, summary, write_report
-from flightsvc.synthetic import SyntheticCamera
+from flightsvc.lab.closed_loop import ClosedLoopResult, FlightRecord, loop_metrics
+from flightsvc.lab.report import OverlayVideo, summary, write_report
+from flightsvc.lab.synthetic import SyntheticCamera
 from perception.types import TrackState
 from sim.mock_autopilot import Flavour, Recorder
 
@@ -20,7 +19,7 @@ def _result(n: int = 40) -> ClosedLoopResult:
     recs = []
     for i in range(n):
         u = 49.5 + 30.0 * math.exp(-i / 5.0)  # 100 px image: error decays from 0.30 of the width
-        recs.append(FrameRecord(
+        recs.append(FlightRecord(
             t_us=i * 100_000, truth_box=(u - 5, 45, 10, 10), truth_centre_px=(u, 49.5),
             truth_offset_ned_m=(10.0, 0.0, 40.0), track_box=(u - 5, 45, 10, 10),
             state=TrackState.TRACKING, gimbal_pitch_rad=-0.9, gimbal_yaw_rad=0.01 * i,
@@ -61,7 +60,7 @@ def test_write_report_files(tmp_path: Path) -> None:
 
 
 def test_overlay_video_is_readable(tmp_path: Path) -> None:
-    from flightsvc.scenario import closed_loop_spec
+    from flightsvc.lab.scenario import closed_loop_spec
 
     cam = SyntheticCamera(closed_loop_spec(width=64, height=48))
     video = OverlayVideo(tmp_path / "v.mp4", 64, 48, 10.0)

@@ -29,12 +29,13 @@ from mosquitto import MosquittoBroker, free_port
 from pymavlink.dialects.v20 import common as mav
 
 from flightsvc.cli import main
-from flightsvc.closed_loop import DuringFlight, loop_metrics, run_closed_loop
-from flightsvc.component import FlightService
 from flightsvc.drivers.tlog import read_tlog
 from flightsvc.io.sequence import open_sequence
+from flightsvc.lab.closed_loop import DuringFlight, loop_metrics, run_closed_loop
+from flightsvc.lab.synthetic_driver import SyntheticSource
 from flightsvc.mqtt import MqttConfig, parse_mqtt_url
 from flightsvc.recording import CommandKind, read_commands, read_tracks
+from flightsvc.service import FlightService
 from perception.types import TrackState
 from sim.mock_autopilot import Direction, Flavour, MockAutopilotRunner
 
@@ -92,7 +93,7 @@ async def _wait_for(predicate: Callable[[], bool], timeout_s: float, what: str) 
 def _during(broker: MosquittoBroker, seen: _Seen, flavour: Flavour) -> DuringFlight:
     setpoint = SETPOINT[flavour]
 
-    async def during(svc: FlightService, runner: MockAutopilotRunner) -> None:
+    async def during(svc: FlightService, runner: MockAutopilotRunner, camera: SyntheticSource) -> None:
         # 1. broker up: track messages and health, as a ground station would subscribe
         async with aiomqtt.Client(broker.host, broker.port) as sub:
             await sub.subscribe(f"flightsvc/{VEHICLE}/#")
@@ -130,9 +131,9 @@ def _during(broker: MosquittoBroker, seen: _Seen, flavour: Flavour) -> DuringFli
                 for m in runner.mock.recorder.messages(STATUS, Direction.RX, since_us=sent_mono_us)),
                 3.0, "an IDLE tracking status at the GCS")
             seen.idle_after_stop = True
-            last = svc.records[-1]
-            assert last.truth_box is not None
-            x, y, w, h = last.truth_box
+            truth = camera.annotation(svc.records[-1].t_us)
+            assert truth is not None
+            x, y, w, h = truth.as_tuple()
             W, H = svc.model.width_px, svc.model.height_px
             await sub.publish(cmd, json.dumps({"cmd": "track",
                                                "box_norm": [x / W, y / H, w / W, h / H]}), qos=1)

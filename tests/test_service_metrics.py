@@ -11,10 +11,11 @@ import sys
 from typing import Any
 
 import pytest
+from prometheus_client import REGISTRY
 
-from flightsvc.component import ComponentConfig, FlightService
-from flightsvc.drivers.synthetic import SyntheticSource
-from flightsvc.scenario import closed_loop_mock_config, closed_loop_spec
+from flightsvc.lab.scenario import closed_loop_mock_config, closed_loop_spec
+from flightsvc.lab.synthetic_driver import SyntheticSource
+from flightsvc.service import ComponentConfig, FlightService
 from flightsvc.stats import (
     DEFAULT_COUNTERS,
     DEFAULT_STAGES,
@@ -39,10 +40,10 @@ async def _flight() -> dict[str, Any]:
     mock = MockAutopilot(closed_loop_mock_config(spec, Flavour.ARDUPILOT))
     port = _free_port(socket.SOCK_DGRAM)
     metrics_port = _free_port(socket.SOCK_STREAM)
+    source = SyntheticSource(spec=spec, events=True)
     app = FlightService(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", tracker="csrt",
                                         health_interval_s=0.2),
-                        SyntheticSource(spec=spec, events=True),
-                        metrics=MetricsEndpoint("127.0.0.1", metrics_port))
+                        source, metrics=MetricsEndpoint("127.0.0.1", metrics_port))
     out: dict[str, Any] = {}
     async with MockAutopilotRunner(mock, f"udpin://127.0.0.1:{port}") as runner:
         flight = asyncio.create_task(app.run(duration_s=30.0))
@@ -50,12 +51,14 @@ async def _flight() -> dict[str, Any]:
             assert mock.gcs is not None
             gcs = mock.gcs
             await runner.wait_until(lambda: app.metrics_port is not None and bool(app.records)
-                                    and app.records[-1].truth_box is not None
+                                    and source.annotation(app.records[-1].t_us) is not None
                                     and (cam := gcs.cameras.get(CAMERA)) is not None
                                     and cam.discovered, 15.0)
             assert app.metrics_port == metrics_port
             out["before"] = await scrape_metrics("127.0.0.1", metrics_port)
-            x, y, w, h = app.records[-1].truth_box  # type: ignore[misc]
+            truth = source.annotation(app.records[-1].t_us)
+            assert truth is not None
+            x, y, w, h = truth.as_tuple()
             W, H = spec.width_px, spec.height_px
             handle = gcs.track_rectangle(CAMERA, x / W, y / H, (x + w) / W, (y + h) / H)
             await runner.wait_command(handle, timeout_s=5.0)
@@ -70,6 +73,7 @@ async def _flight() -> dict[str, Any]:
             flight.cancel()
             await asyncio.gather(flight, return_exceptions=True)
     out["port_after"] = app.metrics_port
+    out["own_registry"] = app.stats.registry is not REGISTRY
     return out
 
 
@@ -86,10 +90,11 @@ def test_metrics_endpoint_histograms_and_counters_during_a_tracked_flight() -> N
     assert track.count >= 15 and track.sum_ms > 0
     ack = after.histogram("ack")
     assert ack.count >= before.histogram("ack").count + 2  # TRACK_RECTANGLE, SET_MESSAGE_INTERVAL
+    unused = {"voxelise", "mqtt", "record", "record_write"}  # CSRT, no broker, no recording here
     for stage in DEFAULT_STAGES:
         h = after.histogram(stage)
         assert h.count == sum(h.bucket_counts) and h.invalid == 0, stage
-        assert h.count >= 1, stage
+        assert (h.count == 0) if stage in unused else (h.count >= 1), stage
         assert h.count >= before.histogram(stage).count, stage
         window = h.since(before.histogram(stage))
         assert window.count == h.count - before.histogram(stage).count
@@ -123,6 +128,12 @@ def test_metrics_endpoint_histograms_and_counters_during_a_tracked_flight() -> N
     assert health["tracker_state"] == health["state"] != "idle"
     assert out["last_health"] is not None and "latency_ms" in out["last_health"]
     assert out["port_after"] is None  # the endpoint closed with the service
+    # the scrape came from the service's own registry: only its families, no prometheus_client extras
+    assert out["own_registry"]
+    names = {name for name, _, _ in after.samples}
+    assert all(n.startswith("flightsvc_") and not n.endswith("_created") for n in names), names
+    assert {"flightsvc_stage_latency_seconds_bucket", "flightsvc_frames_total", "flightsvc_link_up",
+            "flightsvc_tracker_state", "flightsvc_cpu_seconds_total"} <= names
 
 
 def test_run_with_a_port_that_cannot_be_bound_is_one_clear_error() -> None:

@@ -20,13 +20,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flightsvc.cli import main
-from flightsvc.closed_loop import run_closed_loop
-from flightsvc.component import ComponentConfig, FlightService
 from flightsvc.drivers import TlogRecord
-from flightsvc.drivers.synthetic import SyntheticSource
 from flightsvc.drivers.tlog import encode_tlog_record
 from flightsvc.errors import FileFormatError
 from flightsvc.io.sequence import open_sequence, write_sequence
+from flightsvc.lab.closed_loop import run_closed_loop
+from flightsvc.lab.synthetic_driver import SyntheticSource
 from flightsvc.recording import (
     CommandKind,
     RecordedCommand,
@@ -35,6 +34,7 @@ from flightsvc.recording import (
     read_tracks,
 )
 from flightsvc.replay import Playback, ReplayInputs
+from flightsvc.service import ComponentConfig, FlightService
 from perception.boxes import rect_norm_to_px
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 from sim import SceneSpec, render_sequence

@@ -1,5 +1,6 @@
 """flightsvc.stats: histogram buckets and quantiles against numpy, thread safety, the health
-snapshot, the Prometheus exposition parsed back, and the /metrics endpoint over loopback."""
+snapshot, the Prometheus exposition (its family names pinned) parsed back, and the /metrics
+endpoint over loopback."""
 
 from __future__ import annotations
 
@@ -18,20 +19,23 @@ import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from prometheus_client import REGISTRY, generate_latest
 
 from flightsvc.mqtt import encode_health
 from flightsvc.stats import (
     BUCKET_BOUNDS_MS,
     CONTENT_TYPE,
     DEFAULT_COUNTERS,
+    DEFAULT_HOST,
     DEFAULT_STAGES,
-    MAX_REQUEST_BYTES,
     LatencyHistogram,
     MetricsEndpoint,
+    MetricsReading,
     ServiceStats,
     bucket_quantile,
     nearest_rank_quantile,
     parse_metrics_endpoint,
+    scrape_metrics,
     serve_prometheus,
 )
 from perception.types import TrackState
@@ -360,7 +364,7 @@ def test_collectors_refresh_before_each_read_and_a_failing_one_is_skipped(
     counters: Any = stats.snapshot()["counters"]
     assert counters["mavlink_decoded"] == 7
     source["decoded"] = 9
-    assert "flightsvc_mavlink_decoded_total 9\n" in stats.render_prometheus()
+    assert "flightsvc_mavlink_decoded_total 9.0\n" in stats.render_prometheus()
     assert len(calls) == 2
     warnings = [r for r in caplog.records if r.levelname == "WARNING"]
     assert len(warnings) == 1 and warnings[0].exc_info is not None
@@ -423,6 +427,93 @@ def test_help_text_and_stage_labels_are_escaped() -> None:
     assert set(_histogram_series(fams["flightsvc_stage_latency_seconds"])) == {'a"b', "c\\d\ne"}
 
 
+# The /metrics families as they were before the move to prometheus_client (captured from a
+# populated ServiceStats): name → (TYPE, label names per sample name). Dashboards and alerts use
+# these names; a change here is a breaking change, not a refactor.
+PINNED_FAMILIES: dict[str, tuple[str, dict[str, set[str]]]] = {
+    "flightsvc_stage_latency_seconds": ("histogram", {
+        "flightsvc_stage_latency_seconds_bucket": {"stage", "le"},
+        "flightsvc_stage_latency_seconds_sum": {"stage"},
+        "flightsvc_stage_latency_seconds_count": {"stage"}}),
+    "flightsvc_stage_latency_invalid_total": ("counter", {
+        "flightsvc_stage_latency_invalid_total": {"stage"}}),
+    **{f"flightsvc_{name}_total": ("counter", {f"flightsvc_{name}_total": set()}) for name in (
+        "frames", "frames_received", "frames_dropped", "frame_errors", "event_packets", "events",
+        "event_packets_dropped", "events_dropped", "mavlink_decoded", "mavlink_bad_crc",
+        "mavlink_garbage_bytes", "mavlink_unsigned_refused", "mqtt_published", "mqtt_dropped",
+        "mqtt_reconnects", "commands", "recorder_dropped")},
+    "flightsvc_link_up": ("gauge", {"flightsvc_link_up": {"link"}}),
+    "flightsvc_tracker_state": ("gauge", {"flightsvc_tracker_state": {"state"}}),
+    "flightsvc_queue_depth": ("gauge", {"flightsvc_queue_depth": {"queue"}}),
+    "flightsvc_cpu_seconds_total": ("counter", {"flightsvc_cpu_seconds_total": {"part"}}),
+}
+
+
+def _populated_stats() -> ServiceStats:
+    stats = ServiceStats()
+    for stage in DEFAULT_STAGES:
+        stats.observe(stage, 2.0)
+    for name in DEFAULT_COUNTERS:
+        stats.inc(name)
+    stats.set_link("mavlink", True)
+    stats.set_queue_depth("recorder", 1)
+    stats.set_tracker_state(TrackState.TRACKING)
+    stats.set_cpu_seconds("process", 1.25)
+    return stats
+
+
+def test_metric_family_names_types_and_labels_are_pinned() -> None:
+    fams = parse_exposition(_populated_stats().render_prometheus())
+    assert len(PINNED_FAMILIES) == 23
+    got = {name: (fam.type, {n: set(labels) for n, labels, _ in fam.samples}) for name, fam in fams.items()}
+    assert got == PINNED_FAMILIES
+    # no extra series from prometheus_client's own metric objects (``_created``, process or GC collectors)
+    assert not any(name.endswith("_created") for name in fams)
+
+
+def test_families_that_only_appear_once_set() -> None:
+    fams = parse_exposition(ServiceStats().render_prometheus())
+    assert set(PINNED_FAMILIES) - set(fams) == {"flightsvc_link_up", "flightsvc_queue_depth",
+                                                "flightsvc_cpu_seconds_total"}
+
+
+def test_each_service_has_its_own_registry_and_the_global_one_stays_empty() -> None:
+    a, b = ServiceStats(), ServiceStats()
+    assert a.registry is not b.registry and a.registry is not REGISTRY
+    a.inc("commands", 2)
+    assert "flightsvc_commands_total 2.0\n" in a.render_prometheus()
+    assert "flightsvc_commands_total 0.0\n" in b.render_prometheus()
+    assert generate_latest(a.registry).decode() == a.render_prometheus()
+    assert b"flightsvc_" not in generate_latest(REGISTRY)
+
+
+def test_a_reading_parses_the_exposition_back() -> None:
+    stats = _populated_stats()
+    rng = np.random.default_rng(9)
+    x = _samples(rng, 500)
+    for v in x:
+        stats.observe("track", float(v))
+    stats.observe("track", math.inf)
+    stats.set_counter("mavlink_decoded", 1234)
+    stats.set_link("mqtt", False)
+    reading = MetricsReading(stats.render_prometheus())
+    hist, snap = reading.histogram("track"), stats.stage("track").snapshot()
+    assert hist.bucket_counts == snap.bucket_counts and hist.count == snap.count == len(x) + 1
+    assert hist.sum_ms == pytest.approx(snap.sum_ms, rel=1e-12)
+    assert hist.invalid == 1
+    assert hist.quantile(0.99) == snap.quantile(0.99)
+    assert reading.counter("mavlink_decoded") == 1234 and reading.counter("frames") == 1
+    assert reading.links() == {"mavlink": True, "mqtt": False}
+    assert reading.tracker_state() is TrackState.TRACKING
+    assert reading.cpu_seconds() == {"process": 1.25}
+    with pytest.raises(KeyError, match="no counter"):
+        reading.counter("nope")
+    with pytest.raises(KeyError, match="no complete histogram"):
+        reading.histogram("nope")
+    with pytest.raises(ValueError):  # noqa: PT011 - the parser's own message
+        MetricsReading("this is not an exposition\n")
+
+
 # ------------------------------------------------------------------------------------------------
 # --metrics HOST:PORT
 
@@ -451,8 +542,10 @@ def test_parse_metrics_endpoint_refuses_bad_values(text: str) -> None:
         parse_metrics_endpoint(text)
 
 
+
+
 # ------------------------------------------------------------------------------------------------
-# the HTTP endpoint over loopback
+# the HTTP endpoint over loopback (prometheus_client's WSGI app on a wsgiref server)
 
 TEST_TIMEOUT_S = 10.0
 
@@ -472,26 +565,25 @@ class Reply:
     body: bytes
 
 
-async def _exchange(port: int, request: bytes) -> Reply:
+async def _exchange(port: int, request: bytes) -> bytes:
     reader, writer = await asyncio.open_connection("127.0.0.1", port)
     try:
         writer.write(request)
         await writer.drain()
-        raw = await reader.read()  # the server closes after one response
+        return await reader.read()  # the server closes after one response
     finally:
         writer.close()
         await writer.wait_closed()
-    return _parse_reply(raw)
 
 
 def _parse_reply(raw: bytes) -> Reply:
     head, _, body = raw.partition(b"\r\n\r\n")
     lines = head.decode("ascii").split("\r\n")
     version, status, _ = lines[0].split(" ", 2)
-    assert version == "HTTP/1.1"
+    assert version in ("HTTP/1.0", "HTTP/1.1")
     headers = {k.lower(): v.strip() for k, _, v in (line.partition(":") for line in lines[1:])}
-    assert int(headers["content-length"]) == len(body)
-    assert headers["connection"] == "close"
+    if "content-length" in headers:
+        assert int(headers["content-length"]) == len(body)
     return Reply(int(status), headers, body)
 
 
@@ -507,86 +599,115 @@ def test_get_metrics_over_loopback() -> None:
     async def main() -> None:
         stats = _busy_stats()
         async with serve_prometheus(stats, "127.0.0.1", 0) as server:
-            assert server.port > 0
-            reply = await _exchange(server.port, b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+            assert server.port > 0 and server.host == "127.0.0.1"
+            reply = _parse_reply(await _exchange(server.port, b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n"))
             assert reply.status == 200
             assert reply.headers["content-type"] == CONTENT_TYPE == "text/plain; version=0.0.4; charset=utf-8"
             fams = parse_exposition(reply.body.decode("utf-8"))
             assert _histogram_series(fams["flightsvc_stage_latency_seconds"])["ack"].count == 4
             stats.observe("ack", 1.0)
-            again = await _exchange(server.port, b"GET /metrics?x=1 HTTP/1.0\r\n\r\n")
+            again = _parse_reply(await _exchange(server.port, b"GET /metrics?x=1 HTTP/1.0\r\n\r\n"))
             assert again.status == 200
-            assert b'flightsvc_stage_latency_seconds_count{stage="ack"} 5\n' in again.body
-            assert server.requests == 2
+            assert b'flightsvc_stage_latency_seconds_count{stage="ack"} 5.0\n' in again.body
+            reading = await scrape_metrics("127.0.0.1", server.port)
+            assert reading.histogram("ack").count == 5 and reading.links() == {"mavlink": True}
+
+    _run(main)
+
+
+def test_the_endpoint_binds_loopback_when_given_no_host() -> None:
+    async def main() -> None:
+        async with serve_prometheus(_busy_stats(), "", 0) as server:
+            assert server.host == DEFAULT_HOST == "127.0.0.1"
+            assert (await scrape_metrics("127.0.0.1", server.port)).histogram("ack").count == 4
+
+    _run(main)
+
+
+def test_a_scrape_runs_the_collectors_on_the_event_loop_thread() -> None:
+    async def main() -> None:
+        stats = _busy_stats()
+        threads: list[int] = []
+        stats.add_collector(lambda: threads.append(threading.get_ident()))
+        stats.add_collector(lambda: stats.set_counter("commands", len(threads)))
+        async with serve_prometheus(stats, "127.0.0.1", 0) as server:
+            first = await scrape_metrics("127.0.0.1", server.port)
+            second = await scrape_metrics("127.0.0.1", server.port)
+        assert threads == [threading.get_ident()] * 2
+        assert (first.counter("commands"), second.counter("commands")) == (1, 2)
+        # once the endpoint is gone the caller's thread runs them again
+        await asyncio.to_thread(stats.render_prometheus)
+        assert len(threads) == 3 and threads[-1] != threading.get_ident()
 
     _run(main)
 
 
 @pytest.mark.parametrize(("request_bytes", "status"), [
-    (b"GET / HTTP/1.1\r\n\r\n", 404),
-    (b"GET /metricsx HTTP/1.1\r\n\r\n", 404),
     (b"POST /metrics HTTP/1.1\r\nContent-Length: 0\r\n\r\n", 405),
     (b"HEAD /metrics HTTP/1.1\r\n\r\n", 405),
-    (b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n", 400),
-    (b"GET\r\n\r\n", 400),
-    (b"GET metrics HTTP/1.1\r\n\r\n", 400),
-    (b"GET /metrics HTTP/2.0\r\n\r\n", 400),
-    (b"GET  /metrics HTTP/1.1\r\n\r\n", 400),
-    (b"GET /metrics HTTP/1.1\r\nX: " + b"a" * (2 * MAX_REQUEST_BYTES), 431),
+    (b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n", None),
+    (b"GET\r\n\r\n", None),
+    (b"GET /metrics HTTP/2.0\r\n\r\n", None),
+    (b"GET /metrics HTTP/1.1\r\nX: " + b"a" * 70_000 + b"\r\n\r\n", None),
 ])
-def test_bad_requests_get_an_error_and_the_server_stays_up(request_bytes: bytes, status: int) -> None:
+def test_bad_requests_get_no_metrics_and_the_server_stays_up(request_bytes: bytes,
+                                                             status: int | None) -> None:
     async def main() -> None:
         async with serve_prometheus(_busy_stats(), "127.0.0.1", 0) as server:
-            reply = await _exchange(server.port, request_bytes)
-            assert reply.status == status
-            if status == 405:
-                assert reply.headers["allow"] == "GET"
-            ok = await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n")
-            assert ok.status == 200
+            try:
+                raw = await _exchange(server.port, request_bytes)
+            except ConnectionResetError:  # refused with unread bytes still in flight
+                raw = b""
+            assert b"flightsvc_" not in raw
+            if status is not None:
+                reply = _parse_reply(raw)
+                assert reply.status == status and "GET" in reply.headers["allow"]
+            ok = _parse_reply(await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n"))
+            assert ok.status == 200 and b"flightsvc_link_up" in ok.body
 
     _run(main)
 
 
 def test_silent_and_slow_clients_time_out_without_blocking_others() -> None:
     async def main() -> None:
+        loop = asyncio.get_running_loop()
         async with serve_prometheus(_busy_stats(), "127.0.0.1", 0, timeout_s=0.3) as server:
             silent_r, silent_w = await asyncio.open_connection("127.0.0.1", server.port)
             slow_r, slow_w = await asyncio.open_connection("127.0.0.1", server.port)
             slow_w.write(b"GET /metr")
             await slow_w.drain()
+            t0 = loop.time()
             # both are still connected while another client is served
-            ok = await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n")
+            ok = _parse_reply(await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n"))
             assert ok.status == 200
             for reader, writer in ((silent_r, silent_w), (slow_r, slow_w)):
-                assert _parse_reply(await reader.read()).status == 408
+                assert await reader.read() == b""  # dropped without an answer
                 writer.close()
                 await writer.wait_closed()
-            # a client that connects and goes away without a word gets nothing and harms nothing
-            _, gone_w = await asyncio.open_connection("127.0.0.1", server.port)
-            gone_w.close()
-            await gone_w.wait_closed()
-            assert (await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n")).status == 200
+            assert 0.2 < loop.time() - t0 < 3.0
+            assert _parse_reply(await _exchange(server.port, b"GET /metrics HTTP/1.1\r\n\r\n")).status == 200
 
     _run(main)
 
 
-def test_too_many_clients_get_503_and_leaving_drops_open_connections() -> None:
+def test_too_many_clients_are_closed_and_leaving_stops_listening() -> None:
     async def main() -> None:
-        loop = asyncio.get_running_loop()
         async with serve_prometheus(_busy_stats(), "127.0.0.1", 0, timeout_s=5.0, max_clients=1) as server:
             port = server.port
-            idle_r, idle_w = await asyncio.open_connection("127.0.0.1", port)
-            await asyncio.sleep(0.05)  # let the server take the first connection
-            busy = await _exchange(port, b"GET /metrics HTTP/1.1\r\n\r\n")
-            assert busy.status == 503
-            assert busy.headers["retry-after"] == "1"
-            t0 = loop.time()
-        assert loop.time() - t0 < 1.0  # leaving does not wait out the idle client's timeout
-        assert await idle_r.read() == b""
-        idle_w.close()
-        await idle_w.wait_closed()
+            _, idle_w = await asyncio.open_connection("127.0.0.1", port)
+            await asyncio.sleep(0.3)  # let the server take the first connection
+            extra_r, extra_w = await asyncio.open_connection("127.0.0.1", port)
+            assert await extra_r.read() == b""  # closed unanswered while the slot is taken
+            extra_w.close()
+            idle_w.close()  # frees the slot
+            await idle_w.wait_closed()
+            await asyncio.sleep(0.3)
+            ok = _parse_reply(await _exchange(port, b"GET /metrics HTTP/1.1\r\n\r\n"))
+            assert ok.status == 200
         with pytest.raises(ConnectionRefusedError):
             await asyncio.open_connection("127.0.0.1", port)
+        with pytest.raises(OSError):  # noqa: PT011 - whatever the connection error
+            await scrape_metrics("127.0.0.1", port, timeout_s=2.0)
 
     _run(main)
 

@@ -1,4 +1,4 @@
-"""Training pipeline (flightsvc.train) and the weights file (perception.tracking.weights)."""
+"""Training pipeline (flightsvc.lab.train) and the weights file (perception.tracking.weights)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from flightsvc.bench_tracker import BenchConfig, _Stream
-from flightsvc.train import (
+from flightsvc.lab.bench_tracker import BenchConfig, _Stream
+from flightsvc.lab.train import (
     TrainConfig,
     TripletBank,
     build_bank,

@@ -5,6 +5,7 @@ Built-ins (entry points in group ``flightsvc.drivers``): ``synthetic``, ``replay
 Importing this package imports no driver module and no vendor SDK.
 """
 
+from flightsvc.drivers._common import QueuedSource, ThreadedSource
 from flightsvc.drivers._queues import (
     BoundedEvents,
     BoundedQueue,
@@ -15,6 +16,7 @@ from flightsvc.drivers._queues import (
 )
 from flightsvc.drivers.base import (
     DEFAULT_HFOV_DEG,
+    AnnotatedSource,
     ArrivalTimedSource,
     CameraModel,
     CpuAccountedSource,
@@ -26,12 +28,10 @@ from flightsvc.drivers.base import (
     DriverUnavailableError,
     EventSource,
     FrameSource,
-    FrameTruth,
     GimbalFollower,
     Role,
     Source,
     SourceStats,
-    TruthSource,
     camera_model_of,
     event_role,
     observations,
@@ -49,6 +49,7 @@ __all__ = [
     "BUILTIN_DRIVERS",
     "DEFAULT_HFOV_DEG",
     "ENTRY_POINT_GROUP",
+    "AnnotatedSource",
     "ArrivalTimedSource",
     "BoundedEvents",
     "BoundedQueue",
@@ -63,15 +64,15 @@ __all__ = [
     "EndOfStream",
     "EventSource",
     "FrameSource",
-    "FrameTruth",
     "GimbalFollower",
     "LatestFrame",
+    "QueuedSource",
     "Role",
     "Source",
     "SourceStalledError",
     "SourceStats",
+    "ThreadedSource",
     "TlogRecord",
-    "TruthSource",
     "call_in_loop",
     "camera_model_of",
     "driver_names",

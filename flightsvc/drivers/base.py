@@ -21,9 +21,11 @@ sense; a third-party driver without them still works):
 
 * :class:`DescribedSource` ``camera_model(first)``: the pinhole intrinsics, nominal rate and
   modality (:func:`camera_model_of` falls back to a 60° horizontal field of view).
-* :class:`TruthSource` ``truth(t_us)``: ground truth of a frame (synthetic scenes, datasets).
-* :class:`GimbalFollower` ``set_gimbal(attitude)``: a simulated camera that renders from the
-  gimbal attitude the autopilot reports (the closed loop in simulation).
+* :class:`AnnotatedSource` ``annotation(t_us)``: the box annotated on a frame (a dataset's ground
+  truth, a simulated scene's target). The service never acts on it; it only carries it into
+  recordings, so that a recording stays an evaluable sequence.
+* :class:`GimbalFollower` ``set_gimbal(state)``: a simulated camera that renders from the gimbal
+  attitude the autopilot reports (the closed loop in simulation).
 * ``has_events``: a two-role driver whose events are switched off says ``False``
   (:func:`event_role`).
 * :class:`ArrivalTimedSource` ``frame_arrival_ns``: when the frame just taken arrived (the
@@ -39,20 +41,18 @@ import math
 from collections.abc import AsyncGenerator, AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import TYPE_CHECKING, Protocol, Self, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
 from flightsvc.errors import FlightsvcError
-from mav_bridge.geo import CameraIntrinsicsPx
+from mav_bridge.geo import CameraIntrinsicsPx, GimbalState
 from perception.events import EVENT_DTYPE, EventPacket, slice_by_time
 from perception.types import BoxPx, Frame, Modality, Observation
 
-if TYPE_CHECKING:
-    from sim import GimbalAttitude
-
 __all__ = [
     "DEFAULT_HFOV_DEG",
+    "AnnotatedSource",
     "ArrivalTimedSource",
     "CameraModel",
     "CpuAccountedSource",
@@ -64,12 +64,10 @@ __all__ = [
     "DriverUnavailableError",
     "EventSource",
     "FrameSource",
-    "FrameTruth",
     "GimbalFollower",
     "Role",
     "Source",
     "SourceStats",
-    "TruthSource",
     "camera_model_of",
     "event_role",
     "observations",
@@ -193,19 +191,6 @@ class CameraModel:
         return self.intrinsics.height
 
 
-@dataclass(frozen=True, slots=True)
-class FrameTruth:
-    """What a source knows for certain about one of its frames."""
-
-    box: BoxPx | None
-    """The target's box (``None``: not in view or not annotated)."""
-    centre_px: tuple[float, float] | None = None
-    target_offset_ned_m: tuple[float, float, float] | None = None
-    """Target minus vehicle position, NED metres (synthetic scenes)."""
-    gimbal_pitch_yaw_rad: tuple[float, float] | None = None
-    """The gimbal attitude the frame was rendered from (synthetic scenes)."""
-
-
 @runtime_checkable
 class DescribedSource(Protocol):
     def camera_model(self, first: Frame) -> CameraModel:
@@ -214,16 +199,16 @@ class DescribedSource(Protocol):
 
 
 @runtime_checkable
-class TruthSource(Protocol):
-    def truth(self, t_us: int) -> FrameTruth | None:
-        """Ground truth of the frame at ``t_us`` (``None``: unknown)."""
+class AnnotatedSource(Protocol):
+    def annotation(self, t_us: int) -> BoxPx | None:
+        """The target box annotated on the frame at ``t_us`` (``None``: none, or not in view)."""
         ...
 
 
 @runtime_checkable
 class GimbalFollower(Protocol):
-    def set_gimbal(self, attitude: GimbalAttitude | None) -> None:
-        """Render the next frames from ``attitude`` (``None``: the scene's own program)."""
+    def set_gimbal(self, state: GimbalState | None) -> None:
+        """Render the next frames from the reported ``state`` (``None``: the scene's own program)."""
         ...
 
 

@@ -37,7 +37,7 @@ BUILTIN_DRIVERS: dict[str, str] = {
     "dv": "flightsvc.drivers.dv:DRIVER",
     "opencv": "flightsvc.drivers.opencv:DRIVER",
     "replay": "flightsvc.drivers.replay:DRIVER",
-    "synthetic": "flightsvc.drivers.synthetic:DRIVER",
+    "synthetic": "flightsvc.lab.synthetic_driver:DRIVER",
 }
 """The built-in entry points (same as ``[project.entry-points."flightsvc.drivers"]``)."""
 

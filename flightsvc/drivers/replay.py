@@ -22,7 +22,7 @@ same clock as the frames when the recording says its tlog shares the frames' clo
 writes), else relative to its own first record; otherwise as fast as it is read.
 
 The camera (:meth:`ReplaySource.camera_model`) is the sequence's ``meta.json`` ``camera`` when it
-has one, else a pinhole of ``hfov_deg`` (default 60°); :meth:`ReplaySource.truth` is the
+has one, else a pinhole of ``hfov_deg`` (default 60°); :meth:`ReplaySource.annotation` is the
 sequence's ground-truth box of a frame.
 """
 
@@ -44,7 +44,6 @@ from flightsvc.drivers.base import (
     Driver,
     DriverOptionError,
     DriverUnavailableError,
-    FrameTruth,
     Role,
 )
 from flightsvc.drivers.tlog import TlogRecord, read_tlog
@@ -130,8 +129,8 @@ class ReplaySource(QueuedSource):
         hfov = self._hfov_deg if self._hfov_deg is not None else DEFAULT_HFOV_DEG
         return CameraModel.from_hfov(seq.width, seq.height, hfov, fps, seq.modality)
 
-    def truth(self, t_us: int) -> FrameTruth | None:
-        """The ground-truth box of the frame at ``t_us`` (``None`` for an unknown time)."""
+    def annotation(self, t_us: int) -> BoxPx | None:
+        """The ground-truth box of the frame at ``t_us`` (``None``: an unknown time, or none)."""
         if self._index is None:
             self._index = {int(t): k for k, t in enumerate(self.sequence.timestamps_us)}
         k = self._index.get(t_us)
@@ -140,9 +139,8 @@ class ReplaySource(QueuedSource):
             return None
         row = gt[k]
         if not np.isfinite(row).all():
-            return FrameTruth(None)
-        box = BoxPx(*(float(v) for v in row))
-        return FrameTruth(box, (box.x + (box.w - 1) / 2.0, box.y + (box.h - 1) / 2.0))
+            return None
+        return BoxPx(*(float(v) for v in row))
 
     @property
     def tlog_path(self) -> Path | None:

@@ -13,14 +13,16 @@ from perception.events._packet import (
     slice_by_time,
     split_at,
 )
-from perception.events._voxel import voxel_grid, voxel_patch
+from perception.events._voxel import DEFAULT_NUM_BINS, patch_affine, voxel_grid, voxel_patch
 
 __all__ = [
+    "DEFAULT_NUM_BINS",
     "EVENT_DTYPE",
     "EventPacket",
     "concat_packets",
     "count_frame",
     "make_events",
+    "patch_affine",
     "polarity_frame",
     "slice_by_time",
     "split_at",

@@ -1,5 +1,5 @@
 """Single-target trackers behind one two-method contract (see :class:`Tracker`)."""
 
-from perception.tracking.base import Tracker
+from perception.tracking.base import PhaseTimed, Tracker
 
-__all__ = ["Tracker"]
+__all__ = ["PhaseTimed", "Tracker"]

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Protocol, runtime_checkable
 
 from perception.types import BoxPx, Observation, TrackResult
+
+
+@runtime_checkable
+class PhaseTimed(Protocol):
+    """A tracker that reports where its last ``update`` spent its time (ms by phase, e.g.
+    ``{"voxelise": 0.4}``), for the service's per-stage latency breakdown."""
+
+    last_phase_ms: Mapping[str, float]
 
 
 @runtime_checkable

@@ -2,7 +2,7 @@
 :class:`~perception.tracking.box_net.BoxNet`) with their provenance.
 
 Pure: this module turns a net + provenance into ``bytes`` and ``bytes`` back into a net; it never
-touches the file system (the ``flightsvc`` side reads and writes files: ``flightsvc.train``
+touches the file system (the ``flightsvc`` side reads and writes files: ``flightsvc.lab.train``
 ``read_weights``/``write_weights`` and the tracker registry).
 
 Format (``.npz``, numpy's zip of ``.npy`` members, loaded with ``allow_pickle=False`` so a file

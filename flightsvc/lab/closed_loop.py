@@ -1,7 +1,7 @@
 """Closed-loop flight in simulation: camera component + mock autopilot (vehicle, gimbal, GCS).
 
 Both run in one event loop and talk real MAVLink bytes over UDP loopback. The GCS role sends the
-track command at :data:`flightsvc.scenario.COMMAND_TIME_S` with the target's box as an operator
+track command at :data:`flightsvc.lab.scenario.COMMAND_TIME_S` with the target's box as an operator
 would draw it; the gimbal commands move the mock gimbal, whose reported attitude moves the
 rendered view (the ``synthetic`` driver follows the attitude the autopilot reports).
 :func:`loop_metrics` turns the per-frame log into settling time and overshoot.
@@ -24,23 +24,61 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flightsvc.component import ComponentConfig, FlightService, FrameRecord, FrameSink
-from flightsvc.drivers.synthetic import SyntheticSource
-from flightsvc.scenario import COMMAND_TIME_S, closed_loop_mock_config, closed_loop_spec
+from flightsvc.lab.scenario import COMMAND_TIME_S, closed_loop_mock_config, closed_loop_spec
+from flightsvc.lab.synthetic_driver import FrameTruth, SyntheticSource
+from flightsvc.service import ComponentConfig, FlightService, FrameRecord
 from flightsvc.trackers import make_tracker
+from perception.types import Frame, TrackState
 from sim.mock_autopilot import Direction, Flavour, MockAutopilot, MockAutopilotRunner, Recorder
 
 if TYPE_CHECKING:
     from flightsvc.mqtt import MqttConfig, MqttStats
     from perception.tracking import Tracker
 
-__all__ = ["ClosedLoopResult", "DuringFlight", "LoopMetrics", "loop_metrics", "run_closed_loop"]
+__all__ = ["ClosedLoopResult", "DuringFlight", "FlightRecord", "FlightSink", "LoopMetrics", "loop_metrics",
+           "run_closed_loop", "with_truth"]
 
 CAMERA_IDS = (1, 100)
 
-DuringFlight = Callable[[FlightService, MockAutopilotRunner], Awaitable[None]]
-"""``during(service, runner)``: run alongside the flight from the accepted track command on
-(``runner.mock`` is the autopilot, ``runner.mock.gcs`` its ground station)."""
+DuringFlight = Callable[[FlightService, MockAutopilotRunner, SyntheticSource], Awaitable[None]]
+"""``during(service, runner, camera)``: run alongside the flight from the accepted track command on
+(``runner.mock`` is the autopilot, ``runner.mock.gcs`` its ground station, ``camera.truth(t_us)``
+the scene's truth of a frame)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FlightRecord:
+    """One frame of a simulated flight: what the service did (its :class:`FrameRecord`) joined
+    with what the scene knows of the same frame (the synthetic driver's truth)."""
+
+    t_us: int
+    truth_box: tuple[float, float, float, float] | None
+    truth_centre_px: tuple[float, float] | None
+    truth_offset_ned_m: tuple[float, float, float] | None   # target minus camera position
+    track_box: tuple[float, float, float, float] | None
+    state: TrackState
+    gimbal_pitch_rad: float
+    """The attitude the frame was rendered from (the scene's truth), else the reported one."""
+    gimbal_yaw_rad: float
+    process_ms: float
+    geo_lat_lon: tuple[float, float] | None
+
+
+FlightSink = Callable[[Frame, FlightRecord], None]
+"""Sees every processed frame of a flight with its joined record (the demo's video)."""
+
+
+def with_truth(record: FrameRecord, truth: FrameTruth | None) -> FlightRecord:
+    """The service's record of a frame with the scene's truth of it (``None``: unknown)."""
+    pitch, yaw = (truth.gimbal_pitch_yaw_rad if truth is not None
+                  else (record.gimbal_pitch_rad, record.gimbal_yaw_rad))
+    return FlightRecord(
+        t_us=record.t_us,
+        truth_box=truth.box.as_tuple() if truth is not None and truth.box is not None else None,
+        truth_centre_px=truth.centre_px if truth is not None else None,
+        truth_offset_ned_m=truth.target_offset_ned_m if truth is not None else None,
+        track_box=record.track_box, state=record.state, gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw,
+        process_ms=record.process_ms, geo_lat_lon=record.geo_lat_lon)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +98,7 @@ class ClosedLoopResult:
     recorder: Recorder
     flavour: Flavour
     ack_result: int | None
-    records: list[FrameRecord]
+    records: list[FlightRecord]
     command_t_us: int
     width: int
     height: int
@@ -75,7 +113,7 @@ class ClosedLoopResult:
     """Track command first sent → its final COMMAND_ACK, at the ground station (NaN: no ACK)."""
 
 
-def _errors(records: list[FrameRecord], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def _errors(records: list[FlightRecord], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """(|error| in widths, signed x error in widths) per record; NaN where the target is out of view."""
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
     mag = np.full(len(records), np.nan)
@@ -88,7 +126,7 @@ def _errors(records: list[FrameRecord], width: int, height: int) -> tuple[np.nda
     return mag, ex
 
 
-def loop_metrics(records: list[FrameRecord], command_t_us: int, width: int, height: int,
+def loop_metrics(records: list[FlightRecord], command_t_us: int, width: int, height: int,
                  band: float = 0.05) -> LoopMetrics:
     """Settling, overshoot and time-in-band from the command frame on (target lost = out of band)."""
     recs = [r for r in records if r.t_us >= command_t_us]
@@ -134,7 +172,7 @@ async def _alongside(flight: asyncio.Task[None], side: Awaitable[None]) -> None:
 async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float = 9.0,
                           tracker: str = "csrt", offset_norm: float = 0.33,
                           follow_target_sysid: int | None = None,
-                          landing_target: bool = False, frame_sink: FrameSink | None = None,
+                          landing_target: bool = False, frame_sink: FlightSink | None = None,
                           events: bool = False, record_dir: Path | None = None,
                           mqtt: MqttConfig | None = None, during: DuringFlight | None = None,
                           tracker_factory: Callable[[str], Tracker] = make_tracker,
@@ -148,11 +186,17 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
     spec = closed_loop_spec(seed=seed)
     mock = MockAutopilot(closed_loop_mock_config(spec, flavour, offset_norm=offset_norm))
     port = _free_udp_port()
+    source = SyntheticSource(spec=spec, events=events, realtime=True)
+
+    def sink(frame: Frame, record: FrameRecord) -> None:
+        assert frame_sink is not None
+        frame_sink(frame, with_truth(record, source.truth(record.t_us)))
+
     app = FlightService(ComponentConfig(mavlink_url=f"udpout://127.0.0.1:{port}", tracker=tracker,
                                         follow_target_sysid=follow_target_sysid,
                                         landing_target=landing_target),
-                        SyntheticSource(spec=spec, events=events, realtime=True),
-                        frame_sink=frame_sink, record_dir=record_dir, mqtt=mqtt,
+                        source, frame_sink=sink if frame_sink is not None else None,
+                        record_dir=record_dir, mqtt=mqtt,
                         tracker_factory=tracker_factory,
                         record_info={"scene": spec.name, "seed": seed})
     ack: int | None = None
@@ -164,16 +208,20 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
             assert mock.gcs is not None
             gcs = mock.gcs
 
+            def seen() -> FlightRecord | None:
+                last = app.records[-1] if app.records else None
+                return with_truth(last, source.truth(last.t_us)) if last is not None else None
+
             def ready() -> bool:
                 cam = gcs.cameras.get(CAMERA_IDS)
-                last = app.records[-1] if app.records else None
+                last = seen()
                 return (last is not None and last.truth_box is not None
                         and last.t_us >= COMMAND_TIME_S * 1e6
                         and cam is not None and cam.discovered and app.gimbal.flavour is not None)
 
             await runner.wait_until(ready, timeout_s=COMMAND_TIME_S + 5.0)
-            last = app.records[-1]
-            assert last.truth_box is not None
+            last = seen()
+            assert last is not None and last.truth_box is not None
             x, y, w, h = last.truth_box
             W, H = spec.width_px, spec.height_px
             command_t_us = last.t_us
@@ -183,18 +231,19 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
             if handle.ack_us is not None and handle.sent_us:
                 ack_latency_ms = (handle.ack_us - handle.sent_us[0]) / 1e3
             if during is not None:
-                await _alongside(flight, during(app, runner))
+                await _alongside(flight, during(app, runner, source))
             await flight
         finally:
             flight.cancel()
             await asyncio.gather(flight, return_exceptions=True)
     times = [m.t_us for m in mock.recorder.messages("CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)]
     span_s = (times[-1] - times[0]) / 1e6 if len(times) > 1 else 0.0
+    records = [with_truth(r, source.truth(r.t_us)) for r in app.records]
     return ClosedLoopResult(
-        recorder=mock.recorder, flavour=flavour, ack_result=ack, records=list(app.records),
+        recorder=mock.recorder, flavour=flavour, ack_result=ack, records=records,
         command_t_us=command_t_us,
         width=spec.width_px, height=spec.height_px, message_counts=dict(mock.recorder.counts()),
-        metrics=loop_metrics(app.records, command_t_us, spec.width_px, spec.height_px),
+        metrics=loop_metrics(records, command_t_us, spec.width_px, spec.height_px),
         status_rate_hz=(len(times) - 1) / span_s if span_s > 0 else math.nan, status_span_s=span_s,
         mqtt=app.mqtt_stats, ack_latency_ms=ack_latency_ms,
     )

@@ -238,8 +238,11 @@ class ServiceBenchReport:
         ]
         names = {"ack": "ACK in the service (rx → ACK sent)",
                  "frame_to_status": "frame → tracking status sent",
-                 "frame_to_gimbal": "frame → gimbal setpoint sent", "track": "tracker update",
-                 "capture": "capture (arrival → taken)", "events": "event assembly"}
+                 "frame_to_gimbal": "frame → gimbal setpoint sent",
+                 "capture": "  driver hand-off (arrival → taken)", "events": "  event packet assembly",
+                 "track": "  tracker update", "voxelise": "    of which voxelisation",
+                 "act": "  status, gimbal, geo, MAVLink send", "mqtt": "  MQTT track queued",
+                 "record": "  recorder queue", "record_write": "recorder thread: frame written"}
         for stage, label in names.items():
             if stage in self.stages:
                 out.append(f"  {label:<34} {self.stages[stage].cells()}")
@@ -421,7 +424,7 @@ def _on_target(msgs: list[Any], rec: _Recording, start_s: float, width: int, hei
 async def run_service_bench(cfg: ServiceBenchConfig,
                             progress: Callable[[str], None] | None = None) -> ServiceBenchReport:
     """Run the bench (see the module docstring); ``progress`` gets a status line now and then."""
-    from flightsvc.scenario import closed_loop_mock_config, closed_loop_spec
+    from flightsvc.lab.scenario import closed_loop_mock_config, closed_loop_spec
     from sim import Scene
     from sim.mock_autopilot import (
         CommandHandle,
@@ -575,7 +578,8 @@ async def run_service_bench(cfg: ServiceBenchConfig,
     acks = [(h.ack_us - h.sent_us[0]) / 1e3 for h in window_handles
             if h.state is CommandState.DONE and h.ack_us is not None and h.attempts == 1]
     stages = {name: Quantiles.of_histogram(last.histogram(name).since(first.histogram(name)))
-              for name in ("ack", "frame_to_status", "frame_to_gimbal", "track", "capture", "events")}
+              for name in ("ack", "frame_to_status", "frame_to_gimbal", "capture", "events", "track",
+                           "voxelise", "act", "mqtt", "record", "record_write")}
 
     def delta(name: str) -> int:
         return last.counter(name) - first.counter(name)

@@ -1,6 +1,6 @@
 """``flightsvc train boxnet``: supervised training of the tracker's box-size regressor on hdr-train.
 
-Unlike the UDT training of the feature net (:mod:`flightsvc.train`), this uses the simulator's
+Unlike the UDT training of the feature net (:mod:`flightsvc.lab.train`), this uses the simulator's
 boxes as labels: the net has to learn how large the target is, which the unsupervised
 consistency loss cannot say.
 
@@ -103,7 +103,7 @@ class BoxSequence(NamedTuple):
 
 def box_train_specs(config: BoxTrainConfig) -> list[SceneSpec]:
     """The training specs of every seed set (module docstring, step 1); refuses non-training suites."""
-    from flightsvc.train import training_specs
+    from flightsvc.lab.train import training_specs
     from sim import suite_specs
 
     base = training_specs(config.suite, config.max_sequences)
@@ -257,7 +257,7 @@ def train_box_net(
     validation errors on the held-out set)."""
     import torch
 
-    from flightsvc.train import _git_commit
+    from flightsvc.lab.train import _git_commit
 
     started = time.monotonic()
     specs = box_train_specs(config)

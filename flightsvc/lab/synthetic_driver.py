@@ -1,6 +1,6 @@
 """``synthetic``: the live sim scene as a camera (frames, optionally events), closed-loop capable.
 
-Frames come from :class:`~flightsvc.synthetic.SyntheticCamera` at the scene's frame times; with
+Frames come from :class:`~flightsvc.lab.synthetic.SyntheticCamera` at the scene's frame times; with
 ``events=True`` an :class:`~sim.esim.EventSimulator` runs on the scene's luminance between
 frames, and the events of ``[t_{k-1}, t_k)`` are queued before frame ``k``. The simulator's
 adaptive sub-steps each render the whole view, so they are capped (``esim_substeps``, by default
@@ -21,7 +21,9 @@ start (another process on the same machine, e.g. ``flightsvc bench service``, th
 time, hence the ground truth, of every moment). Rendering runs in a worker thread so the loop
 never blocks on it; its CPU time is counted (:meth:`SyntheticSource.cpu_seconds`: frames and event
 simulation apart). The source describes its camera (:meth:`SyntheticSource.camera_model`: the
-scene's intrinsics) and knows the ground truth of its recent frames (:meth:`SyntheticSource.truth`).
+scene's intrinsics) and knows the ground truth of its frames: :meth:`SyntheticSource.truth` is
+the lab's side channel (box, centre, target offset, the attitude rendered from; the service never
+sees it), :meth:`SyntheticSource.annotation` the box alone, which the service records.
 """
 
 from __future__ import annotations
@@ -36,20 +38,34 @@ from collections.abc import Callable, Mapping
 import numpy as np
 import numpy.typing as npt
 
-from flightsvc.drivers._common import QueuedSource
-from flightsvc.drivers.base import CameraModel, Driver, FrameTruth, Role, SourceStats
-from flightsvc.synthetic import SyntheticCamera, SyntheticShot
-from mav_bridge.geo import CameraIntrinsicsPx
+from flightsvc.drivers import CameraModel, Driver, QueuedSource, Role, SourceStats
+from flightsvc.lab.synthetic import SyntheticCamera, SyntheticShot, gimbal_attitude_from_state
+from mav_bridge.geo import CameraIntrinsicsPx, GimbalState
 from perception.events import EventPacket
-from perception.types import Frame
+from perception.types import BoxPx, Frame
 from sim import GimbalAttitude, SceneSpec, spec_rng
 from sim.camera import Intrinsics
 
-__all__ = ["DRIVER", "SyntheticSource"]
+__all__ = ["DRIVER", "FrameTruth", "SyntheticSource"]
 
 GimbalProvider = Callable[[int], GimbalAttitude | None]
 
 _SHOTS_KEPT = 64
+_TRUTHS_KEPT = 36_000
+"""Frame truths kept for the lab to join with the service's records (30 min at 20 fps)."""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class FrameTruth:
+    """What the simulated scene knows for certain about one of its frames."""
+
+    box: BoxPx | None
+    """The target's box (``None``: not in view)."""
+    centre_px: tuple[float, float] | None
+    target_offset_ned_m: tuple[float, float, float]
+    """Target minus vehicle position, NED metres."""
+    gimbal_pitch_yaw_rad: tuple[float, float]
+    """The gimbal attitude the frame was rendered from."""
 
 
 def _blend(a: GimbalAttitude | None, b: GimbalAttitude | None, f: float) -> GimbalAttitude | None:
@@ -84,7 +100,7 @@ class SyntheticSource(QueuedSource):
                  event_capacity: int = 2_000_000, endless: bool = False,
                  start_monotonic_s: float | None = None, esim_substeps: int | None = None) -> None:
         if spec is None:
-            from flightsvc.scenario import closed_loop_spec
+            from flightsvc.lab.scenario import closed_loop_spec
 
             spec = closed_loop_spec(seed=seed, duration_s=duration_s, fps=fps, width=width,
                                     height=height, speed_m_s=speed_m_s)
@@ -107,10 +123,11 @@ class SyntheticSource(QueuedSource):
         self._gimbal_fn = gimbal
         self._gimbal: GimbalAttitude | None = None
         self._shots: collections.OrderedDict[int, SyntheticShot] = collections.OrderedDict()
+        self._truths: collections.OrderedDict[int, FrameTruth] = collections.OrderedDict()
 
-    def set_gimbal(self, attitude: GimbalAttitude | None) -> None:
-        """Attitude for the next frames when no ``gimbal`` provider was given."""
-        self._gimbal = attitude
+    def set_gimbal(self, state: GimbalState | None) -> None:
+        """The autopilot's reported attitude for the next frames (no ``gimbal`` provider given)."""
+        self._gimbal = gimbal_attitude_from_state(state) if state is not None else None
 
     def cpu_seconds(self) -> Mapping[str, float]:
         """Thread CPU seconds spent rendering frames and simulating events since the start."""
@@ -128,11 +145,13 @@ class SyntheticSource(QueuedSource):
                                               spec.height_px), spec.fps, spec.modality)
 
     def truth(self, t_us: int) -> FrameTruth | None:
-        shot = self.shot(t_us)
-        if shot is None:
-            return None
-        return FrameTruth(shot.truth.box, shot.truth.centre_px, shot.target_offset_ned_m,
-                          (shot.gimbal.pitch_rad, shot.gimbal.yaw_rad))
+        """The scene's truth of the frame at ``t_us`` (the last 36,000 frames; ``None``: unknown)."""
+        return self._truths.get(t_us)
+
+    def annotation(self, t_us: int) -> BoxPx | None:
+        """The target's true box on the frame at ``t_us`` (recorded by the service)."""
+        truth = self._truths.get(t_us)
+        return truth.box if truth is not None else None
 
     def _attitude(self, t_us: int) -> GimbalAttitude | None:
         return self._gimbal_fn(t_us) if self._gimbal_fn is not None else self._gimbal
@@ -246,9 +265,14 @@ class SyntheticSource(QueuedSource):
         return dataclasses.replace(base, frames_dropped=base.frames_dropped + self._skipped)
 
     def _remember(self, shot: SyntheticShot) -> None:
-        self._shots[shot.frame.t_us] = shot
+        t_us = shot.frame.t_us
+        self._shots[t_us] = shot
         while len(self._shots) > _SHOTS_KEPT:
             self._shots.popitem(last=False)
+        self._truths[t_us] = FrameTruth(shot.truth.box, shot.truth.centre_px, shot.target_offset_ned_m,
+                                        (shot.gimbal.pitch_rad, shot.gimbal.yaw_rad))
+        while len(self._truths) > _TRUTHS_KEPT:
+            self._truths.popitem(last=False)
 
 
 DRIVER = Driver(

@@ -20,9 +20,8 @@ from __future__ import annotations
 import resource
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, cast, get_args
 
 import cv2
 import numpy as np
@@ -32,7 +31,6 @@ import torch
 from perception.boxes import iou
 from perception.events import EventPacket, make_events
 from perception.tracking import Tracker
-from perception.tracking.fusion import FusionConfig, FusionTracker, TrackerMode
 from perception.types import BoxPx, Frame, Modality, Observation
 
 __all__ = ["BenchConfig", "BenchReport", "TrackerTiming", "format_report", "run_tracker_bench"]
@@ -51,12 +49,10 @@ class BenchConfig:
     target_px: int = 40
     speed_px: float = 2.0
     contrast_threshold: float = 0.15
-    modes: tuple[TrackerMode, ...] = ("combined", "combined*", "frames", "events")
-    crop_px: int = 64
-    """Fusion tracker search patch (:class:`FusionConfig` ``crop_px``)."""
-    scale_schedule: Literal["full", "alternate"] = "alternate"
-    scale_interval: int = 3
-    opencv: tuple[str, ...] = ("csrt", "kcf")
+    trackers: tuple[str, ...] = ("fusion", "fusion-star", "frames", "events", "csrt", "kcf")
+    """Registry names (:data:`flightsvc.trackers.PRESETS`), each timed as the service runs it."""
+    options: Mapping[str, object] = field(default_factory=dict)
+    """Options laid over every fusion preset (e.g. ``{"crop_px": 96}``; checked by the registry)."""
     threads: int = 1
     seed: int = 0
 
@@ -158,29 +154,17 @@ class _Stream:
         return Observation(t1, frame, packet), BoxPx(x0, y0, side, side)
 
 
-def _fusion_factory(cfg: BenchConfig, mode: TrackerMode) -> Callable[[], Tracker]:
-    """The registry's configuration of each mode (``combined`` = ``fusion``: response-level fusion)
-    with the shipped trained net and box net (which ``events`` mode does not use)."""
-    from flightsvc.trackers import shipped_box_net, shipped_net
-
-    fusion = FusionConfig(mode=mode, crop_px=cfg.crop_px, scale_schedule=cfg.scale_schedule,
-                          scale_interval=cfg.scale_interval,
-                          fusion="responses" if mode == "combined" else "features")
-    return lambda: FusionTracker(fusion, net=shipped_net(), box_net=shipped_box_net())
-
-
-def _opencv_factory(kind: str) -> Callable[[], Tracker]:
-    from perception.tracking.opencv import OpenCVKind, OpenCVTracker
-
-    if kind not in get_args(OpenCVKind):
-        raise ValueError(f"unknown OpenCV tracker {kind!r}")
-    return lambda: OpenCVTracker(cast(OpenCVKind, kind))
-
-
 def _factories(cfg: BenchConfig) -> list[tuple[str, Callable[[], Tracker]]]:
-    out = [(f"fusion:{mode}", _fusion_factory(cfg, mode)) for mode in cfg.modes]
-    out += [(kind, _opencv_factory(kind)) for kind in cfg.opencv]
-    return out
+    """Each tracker as the registry builds it for the service (shipped nets, box net where the
+    preset has it), with ``cfg.options`` over the fusion presets."""
+    from flightsvc.trackers import PRESETS, make_tracker
+
+    def factory(name: str) -> Callable[[], Tracker]:
+        options = cfg.options if PRESETS[name].opencv is None else {}
+        make_tracker(name, options)  # a bad name or option fails here, before any timing
+        return lambda: make_tracker(name, options)
+
+    return [(name, factory(name)) for name in cfg.trackers]
 
 
 def _rss_mib() -> float:
@@ -251,8 +235,8 @@ def format_report(report: BenchReport) -> str:
         f"tracker update() latency, {cfg.width}x{cfg.height} @ {cfg.fps:g} fps, "
         f"{report.events_per_s / 1e6:.2f} M ev/s, {cfg.threads} thread(s), "
         f"{report.timings[0].n if report.timings else 0} timed updates, "
-        f"load avg {report.load_avg[0]:.2f}; fusion crop {cfg.crop_px} px, scales "
-        f"{cfg.scale_schedule}/{cfg.scale_interval}",
+        f"load avg {report.load_avg[0]:.2f}; registry presets"
+        + (f" with {', '.join(f'{k}={v}' for k, v in cfg.options.items())}" if cfg.options else ""),
         f"{'tracker':<20} {'p50 ms':>8} {'p99 ms':>8} {'mean ms':>8} {'max ms':>8} {'mIoU':>6}"
         f" {'RSS MiB':>8}",
     ]
@@ -267,7 +251,7 @@ def format_report(report: BenchReport) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m flightsvc.bench_tracker [N_UPDATES]`` prints the table."""
+    """``python -m flightsvc.lab.bench_tracker [N_UPDATES]`` prints the table."""
     args = list(sys.argv[1:] if argv is None else argv)
     cfg = BenchConfig(n_updates=int(args[0])) if args else BenchConfig()
     print(format_report(run_tracker_bench(cfg)))

@@ -83,7 +83,7 @@ def record_synthetic_flight(out_dir: Path, *, width: int = 640, height: int = 48
                             fps: float = 30.0, duration_s: float = 28.0, events: bool = True,
                             seed: int = 7, speed_m_s: float = 4.0, esim_substeps: int | None = None,
                             progress: bool = True) -> RecordStat:
-    """Fly the closed-loop scene (:func:`flightsvc.scenario.closed_loop_spec`) for ``duration_s``
+    """Fly the closed-loop scene (:func:`flightsvc.lab.scenario.closed_loop_spec`) for ``duration_s``
     with the scene's own gimbal program following the target (``gimbal_follow``: a loosely
     tracking operator, so the view slews as it does while the service tracks) and record it
     through the service's recorder: the ``flightsvc run --record`` layout (frames, timestamps,
@@ -99,10 +99,10 @@ def record_synthetic_flight(out_dir: Path, *, width: int = 640, height: int = 48
     import numpy as np
     from tqdm import tqdm
 
-    from flightsvc.component import ComponentConfig, FlightService, FrameRecord
-    from flightsvc.drivers.synthetic import SyntheticSource
     from flightsvc.io.sequence import open_sequence
-    from flightsvc.scenario import closed_loop_spec
+    from flightsvc.lab.scenario import closed_loop_spec
+    from flightsvc.lab.synthetic_driver import SyntheticSource
+    from flightsvc.service import ComponentConfig, FlightService, FrameRecord
     from perception.types import Frame
 
     spec = dataclasses.replace(

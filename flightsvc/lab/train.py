@@ -61,7 +61,7 @@ __all__ = [
     "write_weights",
 ]
 
-log = logging.getLogger("flightsvc.train")
+log = logging.getLogger("flightsvc.lab.train")
 
 Window = tuple[float, float, float, float]
 
@@ -156,7 +156,7 @@ def sequence_triplets(
     ``events`` must be sorted by time (an :class:`~perception.events.EventPacket`'s array).
     Returns empty arrays when the sequence has no usable frames.
     """
-    from perception.events._voxel import voxel_patch
+    from perception.events import voxel_patch
     from perception.tracking.fusion import crop_frame
 
     cfg = config

@@ -12,8 +12,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from flightsvc.closed_loop import ClosedLoopResult
-from flightsvc.component import FrameRecord
+from flightsvc.lab.closed_loop import ClosedLoopResult, FlightRecord
 from perception.metrics import score_sequence
 from perception.types import Frame, TrackState
 
@@ -37,7 +36,7 @@ class OverlayVideo:
             raise OSError(f"cannot open video writer for {path}")
         self.frames = 0
 
-    def __call__(self, frame: Frame, record: FrameRecord) -> None:
+    def __call__(self, frame: Frame, record: FlightRecord) -> None:
         img = frame.image
         bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
         s = self.scale

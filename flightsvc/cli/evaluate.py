@@ -1,0 +1,129 @@
+"""``flightsvc eval``: trackers over sequences, OTB/Anti-UAV metrics, plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from collections.abc import Sequence as SequenceABC
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from flightsvc.cli._args import positive_int, tracker_spec
+from flightsvc.service.config import DEFAULT_TRACKER
+
+if TYPE_CHECKING:
+    pass
+
+log = logging.getLogger("flightsvc")
+
+
+def _format_table(rows: list[tuple[str, str, dict[str, float]]]) -> str:
+    head = f"{'sequence':<28} {'tracker':<13} {'AUC':>6} {'P@20':>6} {'SR0.5':>6} {'AntiUAV':>8} {'fps':>7}"
+    lines = [head, "-" * len(head)]
+    for seq, trk, m in rows:
+        lines.append(
+            f"{seq:<28} {trk:<13} {m['auc']:6.3f} {m['precision_20']:6.3f} "
+            f"{m['success_rate']:6.3f} {m['antiuav_acc']:8.3f} {m['fps']:7.1f}"
+        )
+    return "\n".join(lines)
+
+
+def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
+              out_dir: Path | None, progress: bool, plots_dir: Path | None = None,
+              threads: int = 1) -> dict[str, object]:
+    import cv2
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from flightsvc.io.sequence import discover_sequences
+    from flightsvc.lab.evaluation import (
+        SequenceRun,
+        best_of,
+        paired_difference,
+        run_tracker,
+        write_plots,
+        write_predictions,
+    )
+    from flightsvc.trackers import make_tracker
+    from perception.metrics import SequenceScores, mean_scores
+
+    # One core by default, as on the companion computer: the fps column then means what it says,
+    # and two evals side by side on a 2-core machine do not oversubscribe it (which made the
+    # fusion tracker ~20x slower).
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    seqs = discover_sequences(seq_paths)
+    rows: list[tuple[str, str, dict[str, float]]] = []
+    per_tracker: dict[str, list[SequenceScores]] = {t: [] for t in trackers}
+    fps: dict[str, list[float]] = {t: [] for t in trackers}
+    runs: dict[str, list[SequenceRun]] = {t: [] for t in trackers}
+    total = sum(len(s) for s in seqs) * len(trackers)
+    with tqdm(total=total, desc="eval", unit="frame", disable=not progress) as bar:
+        for seq in seqs:
+            for name in trackers:
+                run = run_tracker(seq, make_tracker(name), progress=bar.update)
+                if out_dir is not None:
+                    write_predictions(out_dir / name / f"{seq.name}.txt", run.boxes)
+                m = {**_scores_dict(run.scores), "fps": run.fps}
+                rows.append((seq.name, name, m))
+                per_tracker[name].append(run.scores)
+                fps[name].append(run.fps)
+                runs[name].append(run)
+    for name in trackers:
+        mean = _scores_dict(mean_scores(per_tracker[name]))
+        rows.append(("MEAN", name, {**mean, "fps": float(np.mean(fps[name]))}))
+    print(_format_table(rows))
+    paired: list[dict[str, object]] = []
+    best_json: dict[str, object] | None = None
+    if len(seqs) > 1 and len(trackers) > 1:
+        ref = trackers[0]
+        for name in trackers[1:]:
+            d = paired_difference([sc.auc for sc in per_tracker[ref]], [sc.auc for sc in per_tracker[name]])
+            paired.append({"tracker": name, "reference": ref, "metric": "auc", "mean": d.mean,
+                           "se": d.se, "n": d.n, "better": d.better, "worse": d.worse})
+            print(f"AUC {name} - {ref}: {d.mean:+.3f} ± {d.se:.3f} (standard error over {d.n} "
+                  f"sequences; better on {d.better}, worse on {d.worse})")
+        best = best_of({t: [sc.auc for sc in per_tracker[t]] for t in trackers})
+        best_json = {"metric": "auc", "mean": best.mean, "wins": best.wins}
+        wins = ", ".join(f"{t} {n}" for t, n in best.wins.items())
+        print(f"AUC best tracker per sequence, chosen with hindsight: {best.mean:.3f} (best on: {wins})")
+    if plots_dir is not None:
+        label = ", ".join(Path(p).name for p in seq_paths)
+        succ, prec = write_plots(runs, plots_dir, title=label if len(label) <= 40 else label[:37] + "...")
+        print(f"plots → {succ}, {prec}")
+    return {"rows": [{"sequence": s, "tracker": t, **m} for s, t, m in rows], "paired": paired,
+            "best_of": best_json}
+
+
+def _scores_dict(scores: object) -> dict[str, float]:
+    keys = ("auc", "precision_20", "norm_precision", "success_rate", "antiuav_acc")
+    return {k: float(getattr(scores, k)) for k in keys}
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    result = evaluate(args.seq_dirs, args.tracker or [DEFAULT_TRACKER], Path(args.out) if args.out else None,
+                       progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None,
+                       threads=args.threads)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    """Adds the ``eval`` command group to the top-level subparsers."""
+    ev = sub.add_parser("eval", help="run trackers over sequences and print OTB/Anti-UAV metrics")
+    ev.add_argument("seq_dirs", nargs="+", metavar="SEQ_DIR",
+                    help="sequence dirs/videos in any supported layout, or parents holding many")
+    ev.add_argument("--tracker", action="append", type=tracker_spec, metavar="TRACKER",
+                    help=f"tracker to run (repeatable; default {DEFAULT_TRACKER}): fusion, fusion-star, "
+                         "csrt, kcf, frames, events, or a *-random variant; NAME:key=value,... sets "
+                         "FusionConfig fields, e.g. fusion-random:fusion=responses,interp=0.02")
+    ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
+    ev.add_argument("--json", help="write the metrics table as JSON")
+    ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")
+    ev.add_argument("--threads", type=positive_int, default=1,
+                    help="intra-op threads for torch and OpenCV (default 1, one core as on the aircraft)")
+    ev.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    ev.set_defaults(func=_cmd_eval)

@@ -1,0 +1,146 @@
+"""``flightsvc train``: reproduce the shipped weights."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from flightsvc.cli._args import positive_int, seed_sets
+
+if TYPE_CHECKING:
+    pass
+
+log = logging.getLogger("flightsvc")
+
+
+def _train_defaults() -> Any:
+    from flightsvc.lab.train import TrainConfig
+
+    return TrainConfig()
+
+
+def _box_train_defaults() -> Any:
+    from flightsvc.lab.train_box import BoxTrainConfig
+
+    return BoxTrainConfig()
+
+
+def _shipped_box_weights_name() -> str:
+    from flightsvc.trackers import SHIPPED_BOX_WEIGHTS
+
+    return SHIPPED_BOX_WEIGHTS
+
+
+def _shipped_weights_name() -> str:
+    from flightsvc.trackers import SHIPPED_WEIGHTS
+
+    return SHIPPED_WEIGHTS
+
+
+def _cmd_train_tracker(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from flightsvc.lab.train import TrainConfig, train_tracker
+
+    cfg = dataclasses.replace(
+        TrainConfig(), feature_window=args.feature_window, search_centre=args.search_centre,
+        train_branches=args.train_branches, bias=args.bias)
+    if args.crop is not None:
+        cfg = dataclasses.replace(cfg, crop_px=args.crop)
+    if args.max_sequences is not None:
+        cfg = dataclasses.replace(cfg, max_sequences=args.max_sequences)
+    out = Path(args.out)
+    command = (f"flightsvc train tracker --steps {args.steps} --seed {args.seed} "
+               f"--minutes {args.minutes:g} --out {args.out}"
+               + (f" --crop {args.crop}" if args.crop is not None else "")
+               + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + (" --feature-window" if args.feature_window else " --no-feature-window")
+               + f" --search-centre {args.search_centre} --train-branches {args.train_branches}"
+               + (" --bias" if args.bias else " --no-bias"))
+    t0 = time.perf_counter()
+    result = train_tracker(out, minutes=args.minutes, steps=args.steps, seed=args.seed, config=cfg,
+                           command=command, show_progress=not args.quiet,
+                           bank_cache=Path(args.bank_cache) if args.bank_cache else None)
+    prov = result.provenance
+    print(f"trained {prov['steps_done']} steps on {prov['triplets']} triplets "
+          f"({len(prov['data_sequences'])} {prov['data_suite']} sequences); loss "
+          f"{prov['loss_first']:.3f} -> {prov['loss_last_window']:.3f}; "
+          f"{time.perf_counter() - t0:.0f} s → {out} ({len(result.weights)} bytes)")
+    return 0
+
+
+def _cmd_train_boxnet(args: argparse.Namespace) -> int:
+    from flightsvc.lab.train import write_weights
+    from flightsvc.lab.train_box import BoxTrainConfig, train_box_net
+
+    cfg = BoxTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
+                         max_sequences=args.max_sequences, workers=args.workers)
+    command = (f"flightsvc train boxnet --steps {args.steps} --seed {args.seed} --seed-sets {args.seed_sets}"
+               + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + f" --out {args.out}")
+    t0 = time.perf_counter()
+    net, prov = train_box_net(cfg, command=command,
+                              progress=None if args.quiet else print)
+    out = Path(args.out)
+    write_weights(out, net, prov)
+    err, zero = prov["validation_abs_error"], prov["validation_abs_error_zero_prediction"]
+    print(f"trained {args.steps} steps on {len(prov['sequences']) - len(prov['validation_sequences'])} "
+          f"sequences; validation |log size error| w {err['log_w']:.3f} h {err['log_h']:.3f} "
+          f"(predicting no change: {zero['log_w']:.3f} {zero['log_h']:.3f}); "
+          f"{time.perf_counter() - t0:.0f} s → {out}")
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    """Adds the ``train`` command group to the top-level subparsers."""
+    train = sub.add_parser("train", help="train models")
+    train_sub = train.add_subparsers(dest="train_command", required=True, metavar="MODEL")
+    t_trk = train_sub.add_parser("tracker", help="UDT training of the fusion net on hdr-train (one thread)")
+    defaults = _train_defaults()
+    t_trk.add_argument("--minutes", type=float, default=60.0, help="hard time cap (default 60)")
+    t_trk.add_argument("--steps", type=int, default=defaults.steps,
+                       help=f"SGD steps (default {defaults.steps})")
+    t_trk.add_argument("--seed", type=int, default=0)
+    t_trk.add_argument("--out", default=f"perception/tracking/weights/{_shipped_weights_name()}",
+                       help="weights file to write (default: the shipped file)")
+    t_trk.add_argument("--crop", type=int, help="training crop in px (default 64, the tracker's)")
+    t_trk.add_argument("--max-sequences", dest="max_sequences", type=int,
+                       help="only the first N hdr-train sequences (smoke runs)")
+    t_trk.add_argument("--feature-window", dest="feature_window", action=argparse.BooleanOptionalAction,
+                       default=defaults.feature_window,
+                       help="cosine-window the features in training as in tracking (default on)")
+    t_trk.add_argument("--search-centre", dest="search_centre", choices=["own", "template"],
+                       default=defaults.search_centre,
+                       help="centre search crops where the template was (template, as UDT; default) "
+                            "or on each frame's own box (own)")
+    t_trk.add_argument("--train-branches", dest="train_branches", choices=["all", "events"],
+                       default=defaults.train_branches,
+                       help="train only the event branch, keeping the frame branch and decoder at the "
+                            "random init (events, default), or every branch (all)")
+    t_trk.add_argument("--bias", dest="bias", action=argparse.BooleanOptionalAction, default=defaults.bias,
+                       help="conv biases (default off: no events in, no features out)")
+    t_trk.add_argument("--bank-cache", dest="bank_cache",
+                       help="npz cache of the rendered crop bank (reused when the settings match)")
+    t_trk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    t_trk.set_defaults(func=_cmd_train_tracker)
+    box_defaults = _box_train_defaults()
+    t_box = train_sub.add_parser(
+        "boxnet", help="supervised training of the box-size net on hdr-train frames (one thread)")
+    t_box.add_argument("--steps", type=positive_int, default=box_defaults.steps,
+                       help=f"Adam steps (default {box_defaults.steps})")
+    t_box.add_argument("--seed", type=int, default=0)
+    t_box.add_argument("--seed-sets", dest="seed_sets", type=seed_sets, default=box_defaults.seed_sets,
+                       help="hdr-train seed sets to render, the last held out "
+                            f"(default {box_defaults.seed_sets})")
+    t_box.add_argument("--max-sequences", dest="max_sequences", type=positive_int,
+                       help="only the first N hdr-train scenarios per seed set (smoke runs)")
+    t_box.add_argument("--workers", type=positive_int, default=box_defaults.workers,
+                       help=f"rendering processes (default {box_defaults.workers}; the result does not "
+                            "depend on it)")
+    t_box.add_argument("--out", default=f"perception/tracking/weights/{_shipped_box_weights_name()}",
+                       help="weights file to write (default: the shipped file)")
+    t_box.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    t_box.set_defaults(func=_cmd_train_boxnet)

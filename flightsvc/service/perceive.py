@@ -1,0 +1,176 @@
+"""perceive: operator commands take effect on a frame, the tracker runs in one worker thread.
+
+:class:`Perceiver` owns the tracker. A track command waits (``pending``) for the next frame,
+which initialises a fresh tracker on the commanded box; every later frame updates it. The work
+runs in a single worker thread (the ``executor``), so nothing on the event loop waits for it;
+its CPU time is counted. At start :meth:`Perceiver.warm_up` builds a tracker and runs it on the
+first frame (weights, JIT, FFT plans), and a fresh tracker is always kept ready, so the frame
+after a command costs what the others cost.
+
+The pipeline inside the worker: ``enhancer`` (the slot for exposure repair of the search region,
+seed A; none by default) → tracker update. The long-term layer (re-detection, seed C) belongs
+inside the tracker behind the same :class:`~perception.tracking.Tracker` contract.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from typing import Protocol, TypeVar
+
+from flightsvc.recording import CommandKind, RecordedCommand
+from flightsvc.stats import ServiceStats
+from perception.tracking import PhaseTimed, Tracker
+from perception.types import BoxPx, Observation, TrackResult, TrackState
+
+__all__ = ["Enhancer", "Perceiver"]
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+class Enhancer(Protocol):
+    """Repairs an observation before the tracker sees it (``box``: the tracker's last box)."""
+
+    def __call__(self, obs: Observation, box: BoxPx | None) -> Observation:
+        ...
+
+
+class Perceiver:
+    """The tracker of one service: commands in, one :class:`TrackResult` per frame out."""
+
+    def __init__(self, tracker: str, factory: Callable[[str], Tracker], stats: ServiceStats, *,
+                 threads: int | None = 1, executor: Executor | None = None,
+                 enhancer: Enhancer | None = None) -> None:
+        """``executor``: where tracker work runs (default: one ``perception`` thread, made by
+        :meth:`start`); ``threads``: the tracker's numerical library's intra-op threads."""
+        self.tracker_name = tracker
+        self._factory = factory
+        self._stats = stats
+        self._threads = threads
+        self._executor = executor
+        self._own_executor = executor is None
+        self._enhancer = enhancer
+        self.tracker: Tracker | None = None
+        self.pending: tuple[CommandKind, BoxPx | None] | None = None
+        """The last operator command since the previous frame; applied (and recorded) on the next."""
+        self.generation = 0
+        """Bumped by every command, so a tracker started before a stop is not installed after it."""
+        self.point_mode = False
+        self.last: TrackResult | None = None
+        self._spare: Future[Tracker] | None = None
+        self.cpu_s = 0.0
+        """CPU seconds the worker spent on perception."""
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="perception")
+
+    def close(self) -> None:
+        if self._own_executor and isinstance(self._executor, ThreadPoolExecutor):
+            self._executor.shutdown(wait=False, cancel_futures=True)
+
+    def warm_up(self, first: Observation) -> None:
+        """In the worker: build a tracker and run it on ``first`` (a box at the image centre) so
+        that libraries, weights and FFT plans are loaded, then keep a fresh one ready."""
+        self._submit(self._warm, first)
+        self._spare = self._submit(self._build)
+
+    # ------------------------------------------------------------------ commands
+
+    def command(self, box: BoxPx | None, *, point: bool = False) -> None:
+        """Track ``box`` from the next frame on (``None``: stop tracking now)."""
+        self.generation += 1
+        if box is None:
+            self.tracker = None
+            self.last = None
+            self.pending = (CommandKind.STOP, None)
+        else:
+            self.pending = (CommandKind.POINT if point else CommandKind.RECTANGLE, box)
+            self.point_mode = point
+
+    def take_command(self, t_us: int) -> RecordedCommand | None:
+        pending, self.pending = self.pending, None
+        return RecordedCommand(t_us, *pending) if pending is not None else None
+
+    # ------------------------------------------------------------------ frames
+
+    async def process(self, obs: Observation) -> tuple[TrackResult | None, RecordedCommand | None]:
+        """The frame's tracker output (``None``: not tracking) and the command applied on it."""
+        command = self.take_command(obs.t_us)
+        result: TrackResult | None = None
+        if command is not None and command.box is not None:
+            generation = self.generation
+            tracker = await self._run(self._start, obs, command.box)
+            if self.generation == generation:  # no stop/new target while it was starting
+                self.tracker = tracker
+            result = TrackResult(obs.t_us, command.box, 1.0, TrackState.TRACKING)
+        elif self.tracker is not None:
+            result = await self._run(self._update, self.tracker, obs)
+        self.last = result
+        return result, command
+
+    # ------------------------------------------------------------------ in the worker
+
+    def _build(self) -> Tracker:
+        tracker = self._factory(self.tracker_name)
+        torch = sys.modules.get("torch")
+        if torch is not None and self._threads is not None:
+            torch.set_num_threads(self._threads)
+        return tracker
+
+    def _warm(self, obs: Observation) -> None:
+        if obs.frame is None:
+            return
+        h, w = obs.frame.image.shape[:2]
+        box = BoxPx(w * 7 / 16, h * 7 / 16, w / 8, h / 8)
+        try:
+            tracker = self._build()
+            tracker.initialize(obs, box)
+            for _ in range(2):
+                tracker.update(obs)
+        except Exception:  # a warm-up failure is the first command's to report
+            log.warning("warming the tracker %r up failed", self.tracker_name, exc_info=True)
+
+    def _start(self, obs: Observation, box: BoxPx) -> Tracker:
+        spare, self._spare = self._spare, None
+        # the worker is FIFO: a spare queued before this job is built by now
+        ready = spare is not None and spare.done() and spare.exception() is None
+        tracker = spare.result() if spare is not None and ready else self._build()
+        tracker.initialize(obs, box)
+        self._spare = self._submit(self._build)  # queued behind this frame: ready for the next command
+        return tracker
+
+    def _update(self, tracker: Tracker, obs: Observation) -> TrackResult:
+        if self._enhancer is not None:
+            obs = self._enhancer(obs, self.last.box if self.last is not None else None)
+        with self._stats.timed("track"):
+            result = tracker.update(obs)
+        if isinstance(tracker, PhaseTimed) and "voxelise" in tracker.last_phase_ms:
+            self._stats.observe("voxelise", tracker.last_phase_ms["voxelise"])
+        return result
+
+    def _timed(self, fn: Callable[..., T], *args: object) -> T:
+        cpu0 = time.thread_time()
+        try:
+            return fn(*args)
+        finally:
+            self.cpu_s += time.thread_time() - cpu0
+
+    def _submit(self, fn: Callable[..., T], *args: object) -> Future[T]:
+        if self._executor is None:
+            raise RuntimeError("Perceiver.start() first")
+        return self._executor.submit(self._timed, fn, *args)
+
+    async def _run(self, fn: Callable[..., T], *args: object) -> T:
+        if self._executor is None:
+            raise RuntimeError("Perceiver.start() first")
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._executor, self._timed, fn, *args)

@@ -1,0 +1,391 @@
+"""The flight service: assembles the stages and supervises them in one TaskGroup."""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import AsyncGenerator, Callable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from flightsvc.drivers import AnnotatedSource, CameraModel, FrameSource, GimbalFollower, camera_model_of
+from flightsvc.errors import ConfigError
+from flightsvc.recording import CommandKind
+from flightsvc.replay import CommandOrigin, Playback, ReplayInputs
+from flightsvc.service.act import Actuator, Outbox, operator_commands
+from flightsvc.service.config import ComponentConfig
+from flightsvc.service.lifecycle import Lifecycle
+from flightsvc.service.observe import Intake
+from flightsvc.service.perceive import Enhancer, Perceiver
+from flightsvc.service.publish import DropWatch, Vitals, collect_stats, health, mqtt_commands
+from flightsvc.service.recorder import FrameItem, RecorderThread, open_recorder
+from flightsvc.service.records import FrameRecord, FrameSink
+from flightsvc.stats import MetricsEndpoint, ServiceStats, serve_prometheus
+from flightsvc.trackers import make_tracker
+from mav_bridge import (
+    CameraComponent,
+    CameraIntrinsicsPx,
+    Codec,
+    GeoStatusInput,
+    GimbalController,
+    LinkKind,
+    MavlinkTransport,
+    OperatorRequest,
+    SigningConfig,
+    open_transport,
+    parse_link_url,
+    signing_timestamp,
+)
+from mav_bridge.geo import quat_to_euler_zyx
+from mav_bridge.messages import MavMessage, MsgId, as_heartbeat
+from perception.boxes import norm_to_px
+from perception.tracking import Tracker
+from perception.types import BoxPx, Observation, TrackState
+
+if TYPE_CHECKING:
+    from flightsvc.mqtt import MqttConfig, MqttPublisher, MqttStats
+
+__all__ = ["FlightService", "monotonic_us"]
+
+log = logging.getLogger("flightsvc.service")
+
+DEFAULT_OUTBOUND_SYSID = 1
+_OUTBOUND_KINDS = frozenset({LinkKind.UDP_OUT, LinkKind.TCP_OUT})
+
+
+def monotonic_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class _SourceEnded(Exception):  # noqa: N818 - a signal that ends the TaskGroup, not an error
+    """The frame source delivered its last frame."""
+
+
+class FlightService(Lifecycle):
+    """The tracking service on one frame source and (optionally) one MAVLink link."""
+
+    def __init__(self, config: ComponentConfig, source: FrameSource, *,
+                 replay: ReplayInputs | None = None,
+                 tracker_factory: Callable[[str], Tracker] = make_tracker,
+                 clock: Callable[[], int] = monotonic_us, frame_sink: FrameSink | None = None,
+                 mqtt: MqttConfig | None = None, record_dir: Path | None = None,
+                 record_info: Mapping[str, object] | None = None,
+                 metrics: MetricsEndpoint | None = None, enhancer: Enhancer | None = None) -> None:
+        """``source`` is entered by :meth:`run`; ``replay`` feeds recorded telemetry and commands
+        (:mod:`flightsvc.replay`); ``record_dir`` records the flight (canonical format, with
+        ``record_info`` added to ``meta.json`` ``info``); ``metrics`` serves :attr:`stats` on
+        ``http://HOST:PORT/metrics`` while it runs (port 0: a free one, see :attr:`metrics_port`)."""
+        link_cfg = parse_link_url(config.mavlink_url) if config.mavlink_url is not None else None
+        if config.system_id is None and link_cfg is not None and link_cfg.kind in _OUTBOUND_KINDS:
+            # On an outbound link nothing arrives until we send, so we cannot wait for the
+            # autopilot's heartbeat to learn its sysid: announce ourselves as system 1.
+            log.warning("no --sysid on outbound link %s: using system id 1", config.mavlink_url)
+            config = dataclasses.replace(config, system_id=DEFAULT_OUTBOUND_SYSID)
+        self.config, self.link_config, self.source = config, link_cfg, source
+        self.stats = ServiceStats()
+        """Latency histograms, counters, gauges and CPU time (:mod:`flightsvc.stats`)."""
+        self.stats.add_collector(lambda: collect_stats(self.stats, self._vitals()))
+        self.intake = Intake(source, self.stats)
+        self.events = self.intake.events
+        self.perceiver = Perceiver(config.tracker, tracker_factory, self.stats,
+                                   threads=config.perception_threads, enhancer=enhancer)
+        self.out = Outbox(self.stats.observe, gimbal_control=config.gimbal_control)
+        self.out.record = self._record_mavlink
+        self._annotated = source if isinstance(source, AnnotatedSource) else None
+        self._follower = source if isinstance(source, GimbalFollower) else None
+        self._replay = replay
+        self._replay_codec = Codec(255, 190)  # decodes recorded telemetry; never sends
+        self._clock, self._frame_sink = clock, frame_sink
+        self._mqtt_config = mqtt
+        self._mqtt: MqttPublisher | None = None
+        self._mqtt_last: MqttPublisher | None = None  # kept after the run for its stats
+        self._record_dir, self._record_info = record_dir, dict(record_info or {})
+        self._recorder: RecorderThread | None = None
+        self._metrics_endpoint = metrics
+        self._metrics_port: int | None = None
+        signing = (SigningConfig(config.signing_key, initial_timestamp=signing_timestamp(time.time()))
+                   if config.signing_key is not None else None)
+        self.codec = Codec(config.system_id or DEFAULT_OUTBOUND_SYSID, config.component_id,
+                           signing=signing)
+        self._act: Actuator | None = None
+        self._link: MavlinkTransport | None = None
+        self._history: collections.deque[FrameRecord] = collections.deque(maxlen=config.history_frames)
+        self._frame_offset_us = 0
+        super().__init__()
+        self._ready = False
+        self._autopilot_hb_ns: int | None = None
+        self.errors = 0
+        self.last_health: dict[str, object] | None = None
+
+    # ------------------------------------------------------------------ what tests and tools read
+
+    @property
+    def records(self) -> list[FrameRecord]:
+        return list(self._history)
+
+    @property
+    def act(self) -> Actuator:
+        if self._act is None:
+            raise RuntimeError("the service has not received its first frame yet")
+        return self._act
+
+    @property
+    def started(self) -> bool:
+        """True once the first frame is in and the link and recorder are open (until the end)."""
+        return self._ready
+
+    @property
+    def model(self) -> CameraModel:
+        return self.act.model
+
+    @property
+    def intrinsics(self) -> CameraIntrinsicsPx:
+        return self.act.model.intrinsics
+
+    @property
+    def component(self) -> CameraComponent:
+        return self.act.component
+
+    @property
+    def gimbal(self) -> GimbalController:
+        return self.act.gimbal
+
+    @property
+    def metrics_port(self) -> int | None:
+        """The Prometheus endpoint's bound port while it serves (``None``: no endpoint)."""
+        return self._metrics_port
+
+    def component_geo(self) -> GeoStatusInput | None:
+        """The latest target geolocation sent in CAMERA_TRACKING_GEO_STATUS (None when unknown)."""
+        return self._act.last_geo if self._act is not None else None
+
+    @property
+    def mqtt_stats(self) -> MqttStats | None:
+        """The MQTT publisher's counters (live, or as it ended); ``None`` without MQTT or before it
+        started."""
+        return self._mqtt_last.stats if self._mqtt_last is not None else None
+
+    def _vitals(self) -> Vitals:
+        act = self._act
+        return Vitals(
+            source=self.source, codec=self.codec, frame_errors=self.errors, last=self.perceiver.last,
+            perception_cpu_s=self.perceiver.cpu_s, recorder=self._recorder, mqtt=self._mqtt_last,
+            mqtt_configured=self._mqtt_config is not None,
+            mqtt_connected=self._mqtt is not None and self._mqtt.connected,
+            link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
+            gimbal=act.gimbal if act is not None else None,
+            autopilot_seen=act is not None and act.component.autopilot is not None)
+
+    def health(self) -> dict[str, object]:
+        """The health message (:func:`flightsvc.service.publish.health`)."""
+        return health(self.stats, self._vitals(), list(self._history)[-40:], len(self._history))
+
+    # ------------------------------------------------------------------ running
+
+    async def _run(self) -> None:
+        async with contextlib.AsyncExitStack() as stack:
+            ep = self._metrics_endpoint
+            if ep is not None:  # first: a port that cannot be bound fails the start at once
+                try:
+                    server = await stack.enter_async_context(serve_prometheus(self.stats, ep.host, ep.port))
+                except OSError as exc:
+                    raise ConfigError("metrics.listen", f"cannot serve metrics on {ep}: "
+                                                        f"{exc.strerror or exc}") from None
+                self._metrics_port = server.port
+                stack.callback(setattr, self, "_metrics_port", None)
+            await stack.enter_async_context(self.source)
+            stream = self.intake.stream()
+            stack.push_async_callback(stream.aclose)
+            first = await self.intake.next(stream)
+            if first is None:
+                log.warning("source %s delivered no frame", self.source.name)
+                return
+            assert first.frame is not None  # observations() always carries the frame
+            self._frame_offset_us = first.t_us - self._clock()
+            model = camera_model_of(self.source, first.frame)
+            self._act = Actuator(self.config, model, self.out, shadow=self._replay is not None
+                                 and self._replay.origin is CommandOrigin.TLOG)
+            self.perceiver.start()
+            stack.callback(self.perceiver.close)
+            self.perceiver.warm_up(first)  # libraries, weights, FFT plans: not on the first command
+            if self.link_config is not None:
+                self._link = await stack.enter_async_context(open_transport(self.link_config, self.codec))
+                self.out.link = self._link
+            if self._record_dir is not None:
+                info = {"source": self.source.name, "tracker": self.config.tracker, **self._record_info}
+                self._recorder = open_recorder(
+                    self._record_dir, model, self.events.sensor_size if self.events else None, info,
+                    on_frame_written=lambda ms: self.stats.observe("record_write", ms))
+                stack.callback(self._recorder.close)
+            stack.callback(lambda: self.act.release(self._clock()))
+            log.info("%s camera %dx%d (hfov %.1f deg, %g fps)%s", self.source.name, model.width_px,
+                     model.height_px, math.degrees(model.intrinsics.hfov_rad), model.fps,
+                     ", with events" if self.events else "")
+            self._ready = True
+            self._set_started()
+            try:
+                await self._serve(stream, first)
+            finally:
+                self._ready = False
+
+    async def _serve(self, stream: AsyncGenerator[Observation, None], first: Observation) -> None:
+        link = self._link
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._frame_loop(stream, first), name="frames")
+                if link is not None:
+                    tg.create_task(self._rx_loop(link), name="mavlink-rx")
+                    tg.create_task(self._every_tick(self.act.tick), name="mavlink-tick")
+                    tg.create_task(self._every_tick(lambda now: self.act.gimbal_tick(
+                        now, live=self._replay is None)), name="gimbal")
+                if self._mqtt_config is not None:
+                    tg.create_task(self._mqtt_loop(), name="mqtt")
+                tg.create_task(self._health_loop(), name="health")
+        except ExceptionGroup as group:
+            _, rest = group.split(_SourceEnded)
+            if rest is None:
+                log.info("source %s ended after %d frames", self.source.name,
+                         self.source.stats.frames_received)
+                return
+            leaves = _leaves(rest)
+            if len(leaves) == 1:
+                raise leaves[0] from None
+            raise rest from None
+
+    # ------------------------------------------------------------------ the loops
+
+    async def _frame_loop(self, stream: AsyncGenerator[Observation, None], first: Observation) -> None:
+        playback = Playback(self._replay) if self._replay is not None else None
+        obs: Observation | None = first
+        while obs is not None:
+            t0 = self._clock()
+            if playback is None:
+                self.act.take_live_telemetry()
+                state_us = self._frame_time_us(t0)
+            else:
+                state_us, requests = self.act.take_replay_telemetry(
+                    obs.t_us, playback, self._replay_codec,
+                    self._recorder.mavlink_bytes if self._recorder is not None else None)
+                self._apply_requests(requests, t0)
+                for cmd in playback.commands_until(obs.t_us):
+                    self._command(cmd.box, point=cmd.kind is CommandKind.POINT, now_us=t0)
+            try:
+                await self._process(obs, t0, state_us, self.intake.origin_ns)
+            except Exception:  # the per-frame boundary: one bad frame must not stop the service
+                self.errors += 1
+                log.exception("processing the frame at %d us failed", obs.t_us)
+            obs = await self.intake.next(stream)
+        raise _SourceEnded
+
+    async def _process(self, obs: Observation, t0: int, state_us: int, origin_ns: int) -> None:
+        assert obs.frame is not None
+        result, command = await self.perceiver.process(obs)
+        now = self._clock()
+        with self.stats.timed("act"):
+            fix = (self.act.publish(result, now, state_us, t0, origin_ns)
+                   if result is not None and self.perceiver.tracker is not None else None)
+            if self._link is not None:
+                self.act.send_due(now)
+        g = self.act.geo_state.gimbal()
+        pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
+        record = FrameRecord(
+            t_us=obs.t_us, track_box=result.box.as_tuple() if result is not None and result.box else None,
+            state=result.state if result is not None else TrackState.IDLE,
+            gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw, process_ms=(now - t0) / 1e3,
+            geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None)
+        self._history.append(record)
+        if self._mqtt is not None and result is not None:
+            with self.stats.timed("mqtt"):
+                self._mqtt.publish_track(result, self.model.width_px, self.model.height_px,
+                                         self.component_geo())
+        if self._recorder is not None:
+            with self.stats.timed("record"):
+                annotation = self._annotated.annotation(obs.t_us) if self._annotated is not None else None
+                self._recorder.frame(FrameItem(obs, annotation, result, command, state_us,
+                                               (fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
+                                               if fix is not None else None))
+        if self._frame_sink is not None:
+            await asyncio.to_thread(self._frame_sink, obs.frame, record)
+
+    async def _rx_loop(self, link: MavlinkTransport) -> None:
+        live = self._replay is None  # a replay's vehicle and gimbal are the recorded ones
+        while True:
+            msg, rx_ns = await link.recv_timed()
+            now = self._clock()
+            frame_us = self._frame_time_us(now)
+            self._record_mavlink(msg, frame_us)
+            replies, requests = self.act.on_message(msg, now, frame_us, live=live, follower=self._follower)
+            if any(m.get_msgId() == MsgId.COMMAND_ACK for m in replies):
+                self.stats.observe("ack", (time.monotonic_ns() - rx_ns) / 1e6)
+            hb, autopilot = as_heartbeat(msg), self.component.autopilot
+            if hb is not None and autopilot is not None and hb.probably_vehicle \
+                    and hb.src_system == autopilot.src_system:
+                self._autopilot_hb_ns = rx_ns
+            self._apply_requests(requests, now)
+
+    async def _every_tick(self, tick: Callable[[int], None]) -> None:
+        while True:
+            tick(self._clock())
+            await asyncio.sleep(self.config.tick_s)
+
+    async def _mqtt_loop(self) -> None:
+        from flightsvc.mqtt import MqttPublisher  # aiomqtt only when MQTT is configured
+
+        assert self._mqtt_config is not None
+        async with MqttPublisher(self._mqtt_config, health_source=self.health) as pub:
+            self._mqtt = self._mqtt_last = pub
+            try:
+                async for box_norm in mqtt_commands(pub):
+                    k = self.intrinsics
+                    box = norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None
+                    self._command(box, now_us=self._clock())
+            finally:
+                self._mqtt = None
+
+    async def _health_loop(self) -> None:
+        drops = DropWatch(self.config.health_interval_s)
+        while True:
+            await asyncio.sleep(self.config.health_interval_s)
+            self.last_health = self.health()
+            drops.check(self.source.stats, self._recorder.dropped if self._recorder is not None else 0)
+
+    # ------------------------------------------------------------------ operator commands
+
+    def _apply_requests(self, requests: list[OperatorRequest], now_us: int) -> None:
+        k = self.intrinsics
+        for box, point in operator_commands(requests, k.width, k.height):
+            self._command(box, point=point, now_us=now_us)
+
+    def _command(self, box: BoxPx | None, *, now_us: int, point: bool = False) -> None:
+        """Track ``box`` from the next frame on, or stop (``None``): the perceiver and the outputs."""
+        self.stats.inc("commands")
+        self.perceiver.command(box, point=point)
+        if box is None:
+            self.act.track_stopped(now_us)
+        else:
+            log.info("track %s %s", "point" if point else "rectangle", box)
+            self.act.track_started(box, now_us, point=point)
+
+    # ------------------------------------------------------------------ clocks and recording
+
+    def _frame_time_us(self, now_us: int) -> int:
+        """``now_us`` (our clock) on the frames' clock, as the recording keeps its telemetry."""
+        return max(0, now_us + self._frame_offset_us)
+
+    def _record_mavlink(self, msg: MavMessage, t_us: int | None = None) -> None:
+        """Live link traffic into the recording at ``t_us`` (frames' clock; default now). A
+        replay records the replayed telemetry instead."""
+        if self._recorder is not None and self._replay is None:
+            self._recorder.mavlink(t_us if t_us is not None else self._frame_time_us(self._clock()), msg)
+
+
+def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out

@@ -11,11 +11,17 @@ from flightsvc.lab.bench import bench_esim
 
 def test_bench_esim_reports_consistent_numbers() -> None:
     r = bench_esim(width=96, height=72, frames=3, repeats=1)
-    assert r.events_per_frame > 0
-    assert r.step_ms_per_frame > 0
-    assert r.advance_ms_per_frame >= r.advance_render_ms_per_frame > 0
-    assert r.step_mev_s > 0
-    assert len(r.lines()) == 3
+    assert (r.width, r.height, r.frames, r.repeats) == (96, 72, 3, 1)
+    # the moving car makes events on every frame: at least a few per frame on 96x72
+    assert r.events_per_frame >= 5
+    # adaptive stepping renders the scene inside the timed span, so it costs more than one step
+    assert r.advance_ms_per_frame > r.advance_render_ms_per_frame > 0
+    # the throughputs are the event counts over the timed spans (one repeat: no median mixing)
+    adv_events_per_s = r.events_per_frame / ((r.advance_ms_per_frame - r.advance_render_ms_per_frame) / 1e3)
+    assert r.advance_mev_s == pytest.approx(adv_events_per_s / 1e6, rel=1e-6)
+    assert r.step_mev_s * 1e6 * r.step_ms_per_frame / 1e3 == pytest.approx(r.events_per_frame, rel=0.5)
+    lines = r.lines()
+    assert len(lines) == 3 and f"{r.step_mev_s:5.2f} M ev/s" in lines[1]
 
 
 def test_bench_cli(capsys: pytest.CaptureFixture[str]) -> None:

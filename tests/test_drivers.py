@@ -236,6 +236,7 @@ def test_synthetic_clock_origin_arrival_times_cpu_account_and_substeps() -> None
             first = await anext(frames)
             arrived = src.frame_arrival_ns
             taken_ns = time.monotonic_ns()
+            await anext(frames)  # the events between frames 0 and 1 were simulated for this one
             await frames.aclose()
         assert arrived is not None
         return first.t_us, arrived, taken_ns, round(start * 1e9)
@@ -244,7 +245,7 @@ def test_synthetic_clock_origin_arrival_times_cpu_account_and_substeps() -> None
     # frame 0, or (a slow first scene build) the frame due when rendering began; never early
     assert start_ns + t_us * 1000 <= arrived <= taken_ns
     cpu = src.cpu_seconds()
-    assert set(cpu) == {"frames", "events"} and cpu["frames"] > 0 and cpu["events"] >= 0
+    assert set(cpu) == {"frames", "events"} and cpu["frames"] > 0 and cpu["events"] > 0
     assert src.stats.frames_dropped == 0
     # started 0.2 s late: the first frame is the one due now; the ones before are not drops
     late = _small(realtime=True, endless=True, start_monotonic_s=time.monotonic() - 0.2)

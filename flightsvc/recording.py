@@ -50,7 +50,7 @@ import numpy.typing as npt
 
 from flightsvc.drivers.tlog import encode_tlog_record
 from flightsvc.io.events import DsecH5Writer
-from flightsvc.io.sequence import CANONICAL_FORMAT, CameraInfo
+from flightsvc.io.sequence import CANONICAL_FORMAT, PNG_PARAMS, CameraInfo
 from perception.events import EventPacket
 from perception.types import BoxPx, Frame, Modality, TrackResult, TrackState
 
@@ -257,7 +257,7 @@ class Recorder:
                              f"{'HxWx3' if self.modality is Modality.RGB else 'HxW'} frames")
         if self._last_t is not None and frame.t_us <= self._last_t:
             raise ValueError(f"frame time {frame.t_us} not after the previous {self._last_t}")
-        ok, png = cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        ok, png = cv2.imencode(".png", frame.image, list(PNG_PARAMS))
         if not ok:
             raise OSError(f"cannot encode frame {self.n_frames} as PNG")
         index = self.n_frames

@@ -287,7 +287,7 @@ DEFAULT_STAGES: Final[tuple[str, ...]] = (
     "act",              # result → tracking status, gimbal step, geolocation, MAVLink encode + send
     "mqtt",             # result → MQTT track message queued
     "record",           # frame, events, result → recorder queue
-    "record_write",     # one frame written by the recorder thread (PNG, events, tracks)
+    "record_write",     # one frame written by the recorder thread (events, PNG, tracks)
     "frame_to_status",  # frame timestamp → CAMERA_TRACKING_IMAGE_STATUS sent
     "frame_to_gimbal",  # frame timestamp → gimbal setpoint sent
     "ack",              # command received → its COMMAND_ACK sent

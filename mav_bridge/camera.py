@@ -218,11 +218,12 @@ class CameraConfig:
     stream_on_track: bool = False           # start 275 at the default rate on TRACK_* if nobody asked
     duplicate_window_us: int = 3_000_000
     allowed_system_ids: frozenset[int] | None = None  # None: accept commands from any sysid
-    fresh_result_spacing: float = 0.95
-    """A fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
-    poll once this fraction of the stream's interval has passed since the last one, instead of
-    waiting for the stream's next slot: the requested rate is kept (at most 1/0.95 of it) and the
-    result is not delayed by up to a whole interval. 1.0: strictly on the stream's schedule."""
+    stream_burst: float = 2.0
+    """Streams are rate-limited by a token bucket (one token per interval, this many at most). A
+    fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
+    poll instead of waiting for the stream's next slot: while results come at about the stream's
+    rate, up to half an interval ahead of the bucket (their jitter); repeats of an unchanged result
+    fill in on the schedule when a whole token is there. The long-run rate is the requested one."""
 
     def __post_init__(self) -> None:
         if not 100 <= self.component_id <= 105:
@@ -240,8 +241,8 @@ class CameraConfig:
             raise ValueError("need 0 < min_stream_interval_us <= max_stream_interval_us")
         if not self.min_stream_interval_us <= self.default_stream_interval_us <= self.max_stream_interval_us:
             raise ValueError("default_stream_interval_us must lie within [min, max]")
-        if not 0.5 <= self.fresh_result_spacing <= 1.0:
-            raise ValueError(f"fresh_result_spacing must be in [0.5, 1], got {self.fresh_result_spacing}")
+        if not 1.0 <= self.stream_burst <= 10.0:
+            raise ValueError(f"stream_burst must be in [1, 10], got {self.stream_burst}")
 
     @property
     def cap_flags(self) -> int:
@@ -273,9 +274,34 @@ class _Stream:
     interval_us: int
     next_due_us: int
     auto: bool = False
-    last_sent_us: int | None = None
+    tokens: float = 1.0
+    """Messages the stream may send now (token bucket, refilled one per interval)."""
+    refilled_us: int | None = None
     fresh: bool = False
     """A new result arrived since the last message of this stream."""
+    fresh_us: int | None = None
+    result_interval_us: float | None = None
+    """Smoothed time between results (``None``: fewer than two so far)."""
+
+    def mark_fresh(self, now_us: int) -> None:
+        if self.fresh_us is not None and now_us > self.fresh_us:
+            dt = float(now_us - self.fresh_us)
+            ema = self.result_interval_us
+            self.result_interval_us = dt if ema is None else 0.8 * ema + 0.2 * dt
+        self.fresh_us = now_us
+        self.fresh = True
+
+    def fresh_threshold(self) -> float:
+        """Tokens a fresh result needs: while results come at about the stream's rate, one may go
+        up to half an interval early (their jitter); when they come faster, a whole token (the
+        stream's own message is then always a recent result)."""
+        ema = self.result_interval_us
+        return -0.5 if ema is not None and ema >= 0.75 * self.interval_us else 1.0
+
+    def refill(self, now_us: int, burst: float) -> None:
+        if self.refilled_us is not None and now_us > self.refilled_us:
+            self.tokens = min(burst, self.tokens + (now_us - self.refilled_us) / self.interval_us)
+        self.refilled_us = now_us if self.refilled_us is None else max(self.refilled_us, now_us)
 
 
 @dataclass(slots=True)
@@ -376,17 +402,18 @@ class CameraComponent:
         """Latest tracker state; the next CAMERA_TRACKING_IMAGE_STATUS is built from it (sent at the
         next :meth:`poll` when ``fresh_result_spacing`` of the stream's interval has passed)."""
         self._track = status
-        self._mark_fresh(MsgId.CAMERA_TRACKING_IMAGE_STATUS)
+        self._mark_fresh(MsgId.CAMERA_TRACKING_IMAGE_STATUS, status.t_us)
 
     def update_geo(self, geo: GeoStatusInput | None) -> None:
         """Latest target geolocation (``None``: unknown). Hook for the geolocation stage."""
         self._geo = geo
-        self._mark_fresh(MsgId.CAMERA_TRACKING_GEO_STATUS)
+        if geo is not None:
+            self._mark_fresh(MsgId.CAMERA_TRACKING_GEO_STATUS, geo.t_us)
 
-    def _mark_fresh(self, msg_id: int) -> None:
+    def _mark_fresh(self, msg_id: int, t_us: int) -> None:
         stream = self._streams.get(msg_id)
         if stream is not None:
-            stream.fresh = True
+            stream.mark_fresh(t_us)
 
     def drain_requests(self) -> list[OperatorRequest]:
         """Operator requests accepted since the last call, oldest first."""
@@ -417,19 +444,27 @@ class CameraComponent:
         if self._next_heartbeat_us is None or now_us >= self._next_heartbeat_us:
             out.append(self._sent(heartbeat()))
             self._next_heartbeat_us = _advance(self._next_heartbeat_us, interval, now_us)
-        spacing = self.config.fresh_result_spacing
+        burst = self.config.stream_burst
         for msg_id, stream in self._streams.items():
-            early = (stream.fresh and stream.last_sent_us is not None
-                     and now_us - stream.last_sent_us >= spacing * stream.interval_us)
-            if now_us >= stream.next_due_us or early:
-                # a fresh result sent early re-phases the schedule on it
-                stream.next_due_us = (now_us + stream.interval_us if early and now_us < stream.next_due_us
-                                      else _advance(stream.next_due_us, stream.interval_us, now_us))
-                built = self._build_stream_message(msg_id)
-                if built is not None:
-                    out.append(self._sent(built))
-                    stream.last_sent_us = now_us
-                    stream.fresh = False
+            stream.refill(now_us, burst)
+            # a fresh result may borrow (its debt is repaid before the next message): see
+            # _Stream.fresh_threshold; the long-run rate stays the requested one
+            fresh_ok = stream.fresh and stream.tokens >= stream.fresh_threshold()
+            repeat_ok = now_us >= stream.next_due_us and stream.tokens >= 1.0
+            if not (fresh_ok or repeat_ok):
+                continue
+            if fresh_ok:
+                # Re-phase on the results: the next repeat is due half an interval after the next
+                # result is expected, so while results arrive at about the stream's rate each goes
+                # out at once and no stale repeat takes its token; when they stop, repeats resume.
+                stream.next_due_us = now_us + stream.interval_us * 3 // 2
+            else:
+                stream.next_due_us = _advance(stream.next_due_us, stream.interval_us, now_us)
+            built = self._build_stream_message(msg_id)
+            if built is not None:
+                out.append(self._sent(built))
+                stream.tokens -= 1.0
+                stream.fresh = False
         return out
 
     # ---------------------------------------------------------------------------- internals

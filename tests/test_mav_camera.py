@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import pytest
@@ -291,32 +290,40 @@ def test_set_message_interval_rates(interval_us: int, expected: int) -> None:
     assert rig.cam.stream_interval_us(275) is None
 
 
-def test_a_fresh_result_goes_out_early_without_raising_the_rate() -> None:
+def _fresh_results(rig: Rig, seconds: float, result_every_us: int) -> tuple[list[int], list[int]]:
+    """Results every ``result_every_us`` (with the poll every 10 ms); (result times, send times)."""
+    results, sent = [], []
+    end = rig.now_us + int(seconds * 1e6)
+    next_result = rig.now_us
+    while rig.now_us < end:
+        rig.now_us += 10_000
+        if rig.now_us >= next_result:
+            rig.cam.update_track(TrackStatusInput(rig.now_us, TrackState.ACTIVE, (0.1, 0.1, 0.2, 0.2)))
+            results.append(rig.now_us)
+            next_result += result_every_us
+        if of_type(rig.poll(), "CAMERA_TRACKING_IMAGE_STATUS"):
+            sent.append(rig.now_us)
+    return results, sent
+
+
+def test_fresh_results_go_out_at_once_at_the_requested_rate() -> None:
     rig = Rig()
     assert acks(rig.send(rig.gcs.cmd(511, 275, 100_000))) == [(511, ACCEPTED)]
-    rig.run(0.35)                                   # on schedule: the stream's phase is set
-    sent_at = []
-    for k in range(40):                             # results every 80 ms, the stream asks 100 ms
-        rig.now_us += 10_000
-        if k % 8 == 0:
-            rig.cam.update_track(TrackStatusInput(rig.now_us, TrackState.ACTIVE, (0.1, 0.1, 0.2, 0.2)))
-        if of_type(rig.poll(), "CAMERA_TRACKING_IMAGE_STATUS"):
-            sent_at.append(rig.now_us)
-    gaps = [b - a for a, b in itertools.pairwise(sent_at)]
-    assert gaps and min(gaps) >= 95_000             # never faster than 0.95 of the interval
-    assert len(sent_at) in (4, 5)                   # 0.4 s at 10 Hz: the requested rate
-    # results that arrive 80 ms apart are each sent at the first poll >= 95 ms after the last one
-    # (not at the stream's old slots): the result waits at most one poll tick past the spacing
-    strict = Rig(CameraConfig(system_id=1, fresh_result_spacing=1.0))
-    assert acks(strict.send(strict.gcs.cmd(511, 275, 100_000))) == [(511, ACCEPTED)]
-    strict.run(0.35)
-    strict.cam.update_track(TrackStatusInput(strict.now_us, TrackState.ACTIVE, (0.1, 0.1, 0.2, 0.2)))
-    assert of_type(strict.poll(), "CAMERA_TRACKING_IMAGE_STATUS") == []  # waits for its slot
+    rig.run(0.35)                                   # on schedule, no results yet
+    results, sent = _fresh_results(rig, 3.0, 100_000)  # results at the stream's own rate
+    assert 29 <= len(sent) <= 31                    # the requested 10 Hz, no stale repeats between
+    assert set(results[1:]) <= set(sent)            # each result sent at the poll it arrived on
+    # results twice as fast as the GCS asked: the rate stays the requested one (bucket of 2)
+    results, sent = _fresh_results(rig, 3.0, 50_000)
+    assert len(results) in (60, 61) and 29 <= len(sent) <= 32
+    # results 4x slower than asked: each goes out at once, repeats fill in at the stream's rate
+    results, sent = _fresh_results(rig, 3.0, 400_000)
+    assert 28 <= len(sent) <= 32 and set(results[1:]) <= set(sent)  # the first may repay a debt
 
 
-def test_fresh_result_spacing_is_validated() -> None:
-    with pytest.raises(ValueError, match="fresh_result_spacing"):
-        CameraConfig(fresh_result_spacing=0.2)
+def test_stream_burst_is_validated() -> None:
+    with pytest.raises(ValueError, match="stream_burst"):
+        CameraConfig(stream_burst=0.5)
 
 
 @pytest.mark.parametrize("interval", [-2, 5, 9_999, 1e12, NAN, 1234.5])

@@ -42,7 +42,8 @@ def _cmd_bench_service(args: argparse.Namespace) -> int:
                              command_hz=args.command_hz, status_hz=args.status_hz,
                              source_options=tuple(args.option or ()), source=args.source,
                              input=Path(args.input) if replay else None,
-                             profile=Path(args.profile) if args.profile else None)
+                             profile=Path(args.profile) if args.profile else None,
+                             record=Path(args.record) if args.record else None)
 
     def progress(line: str) -> None:
         if not args.quiet:
@@ -115,6 +116,9 @@ def add_parser(sub: Any) -> None:
                        help="driver option for the service, e.g. esim_substeps=16 (repeatable)")
     b_svc.add_argument("--profile", metavar="FILE",
                        help="run the service under cProfile, stats to FILE (its event loop thread)")
+    b_svc.add_argument("--record", metavar="DIR",
+                       help="the service records the flight to DIR (a new directory), so the "
+                            "recorder's cost is in the figures")
     b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_svc.set_defaults(func=_cmd_bench_service)

@@ -43,6 +43,7 @@ from perception.types import Frame, Modality, Observation
 
 __all__ = [
     "CANONICAL_FORMAT",
+    "PNG_PARAMS",
     "CameraInfo",
     "Sequence",
     "discover_sequences",
@@ -50,6 +51,16 @@ __all__ = [
     "read_boxes",
     "write_sequence",
 ]
+
+PNG_PARAMS: tuple[int, ...] = (
+    cv2.IMWRITE_PNG_COMPRESSION, 1,
+    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+)
+"""How frames are written (lossless PNG). The SUB filter with Huffman-only deflate: 640x480 RGB
+synthetic frames in 12 ms and 401 kB, against 28 ms and 434 kB for libpng's adaptive filters at
+level 1 (median of 15 writes of 3 frames of a ``flightsvc sim record`` flight, this 2-core
+machine): the recorder keeps up with 30 fps on a fraction of a core."""
 
 CANONICAL_FORMAT = "flightsvc-seq/1"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -501,8 +512,7 @@ def write_sequence(
             height, width = int(image.shape[0]), int(image.shape[1])
         elif image.shape[:2] != (height, width):
             raise ValueError(f"frame {i} has shape {image.shape}, expected {(height, width)}")
-        if not cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), image,
-                           [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        if not cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), image, list(PNG_PARAMS)):
             raise OSError(f"cannot write frame {i} to {out / 'frames'}")
         count += 1
     if count != ts.shape[0]:

@@ -115,6 +115,8 @@ class ServiceBenchConfig:
     """The recording ``source="replay"`` plays (``flightsvc sim record`` / ``run --record``)."""
     profile: Path | None = None
     """Run the service under cProfile and write its stats here (main thread: the event loop)."""
+    record: Path | None = None
+    """Record the flight there (``flightsvc run --record``): the recorder's cost is measured too."""
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -334,6 +336,7 @@ def service_command(cfg: ServiceBenchConfig, mavlink_port: int, metrics_port: in
         "--option", f"start_monotonic_s={start_monotonic_s!r}",
         *(arg for key, value in cfg.source_options for arg in ("--option", f"{key}={value}")),
         "--duration", f"{max_duration_s:.0f}",
+        *(["--record", str(cfg.record)] if cfg.record is not None else []),
     ]
 
 

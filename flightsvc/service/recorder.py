@@ -93,11 +93,11 @@ class RecorderThread:
             return
         obs = item.obs
         assert obs.frame is not None
+        t0 = time.perf_counter()
         if obs.events is not None and rec.event_sensor is not None:
             rec.write_events(obs.events)
         if item.command is not None:
             rec.write_command(item.command)
-        t0 = time.perf_counter()
         rec.write_frame(obs.frame, truth=item.annotation)
         rec.write_track(item.result, t_us=obs.t_us)
         rec.write_geo(obs.t_us, item.state_us, item.geo)

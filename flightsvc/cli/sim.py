@@ -54,12 +54,25 @@ def _cmd_sim_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+SUITE_NAMES = ("smoke", "hdr-dev", "hdr-val", "hdr-check", "hdr-train")
+"""The named suites, for the help text (``sim.suite_names()`` is the source; a test keeps them equal;
+importing ``sim`` here would slow every command's start)."""
+
+
+def _suite(name: str) -> str:
+    from sim import suite_names
+
+    if name not in suite_names():
+        raise argparse.ArgumentTypeError(f"no suite {name!r}; the suites are {', '.join(suite_names())}")
+    return name
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``sim`` command group to the top-level subparsers."""
     sim = sub.add_parser("sim", help="synthetic drone scenes")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")
     exp = sim_sub.add_parser("export", help="render a named suite to canonical sequence dirs")
-    exp.add_argument("--suite", required=True, help="suite name: smoke, hdr-dev, hdr-train")
+    exp.add_argument("--suite", required=True, type=_suite, help=f"suite name: {', '.join(SUITE_NAMES)}")
     exp.add_argument("out_dir", metavar="OUT_DIR")
     exp.add_argument("--workers", type=int, default=2, help="parallel render processes (default 2)")
     exp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -10,7 +10,7 @@ gray crops, each ``context`` times its box per axis and warped onto ``crop_px`` 
 
 and predicts ``(dx, dy, dlog_w, dlog_h)``: where the target's box lies relative to the search
 box (centre offset in units of the search box, log size ratio), *measured in the template's
-convention*. Training jitters the template box as well (``flightsvc.train_box``), so the net
+convention*. Training jitters the template box as well (``flightsvc.lab.train_box``), so the net
 cannot learn how tightly the simulator draws its boxes; it learns how much larger or smaller
 the target is in the search crop than in the template crop. A loose hand-drawn first box then
 stays as loose on later frames.

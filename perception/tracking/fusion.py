@@ -208,7 +208,7 @@ class FusionConfig:
 
     64 (features 32²) is the default because it meets the one-core budget in eager torch with
     margin (measured ~3.7 ms p50 / ~5 ms p99 ``combined`` vs ~5.0 / ~7-10 ms at 96, see
-    ``flightsvc/bench_tracker.py``; TRACKING.md §8 reached ~3 ms at 96 only with ONNX Runtime).
+    ``flightsvc/lab/bench_tracker.py``; TRACKING.md §8 reached ~3 ms at 96 only with ONNX Runtime).
     96 or 128 are one setting away; pick by measured accuracy on ``hdr-dev``.
     """
     padding: Annotated[float, Range(0.0, 10.0)] = 2.0

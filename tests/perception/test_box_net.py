@@ -165,7 +165,7 @@ def test_box_weights_round_trip_and_kind_check() -> None:
 
 
 def test_shipped_box_net_has_its_provenance() -> None:
-    ref = Path(__file__).resolve().parents[1] / "perception/tracking/weights/boxnet_v1.npz"
+    ref = Path(__file__).resolve().parents[2] / "perception/tracking/weights/boxnet_v1.npz"
     if not ref.is_file():
         pytest.skip("no shipped box net")
     loaded = loads_weights(ref.read_bytes(), BoxNet)

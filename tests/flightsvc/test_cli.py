@@ -109,3 +109,13 @@ def test_eval_runs_on_the_given_threads(smoke_suite: Path, tmp_path: Path) -> No
     finally:
         torch.set_num_threads(before[0])
         cv2.setNumThreads(before[1])
+
+
+def test_sim_export_help_names_the_suites_that_exist(capsys: pytest.CaptureFixture[str]) -> None:
+    from flightsvc.cli.sim import SUITE_NAMES
+    from sim import suite_names
+
+    assert sorted(SUITE_NAMES) == sorted(suite_names())
+    with pytest.raises(SystemExit):
+        main(["sim", "export", "--suite", "hdr-old", "/tmp/nowhere"])
+    assert "no suite 'hdr-old'; the suites are" in capsys.readouterr().err

@@ -13,7 +13,7 @@ import pytest
 
 import flightsvc
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("flightsvc", "perception", "mav_bridge", "sim")
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 

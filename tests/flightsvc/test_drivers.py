@@ -47,7 +47,7 @@ from perception.events import EVENT_DTYPE, EventPacket, make_events
 from perception.types import Frame, Modality
 from sim import GimbalAttitude, SceneSpec, render_sequence
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FAKE_PKG = Path(__file__).parent / "fake_driver_pkg"
 
 

@@ -29,7 +29,7 @@ from flightsvc.io.events._evt3 import read_evt3
 from perception.events import EVENT_DTYPE, EventPacket, make_events
 
 DATA = Path(os.environ.get("FLIGHTSVC_DATA",
-                           Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+                           Path(__file__).resolve().parents[2].parent / "shared" / "data"))
 REAL = DATA / "real" / "events"
 WRITERS = {"h5": write_dsec_h5, "npz": write_npz, "txt": write_rpg_txt}
 

@@ -179,7 +179,7 @@ def test_read_weights_missing_file(tmp_path: Path) -> None:
 def test_shipped_weights_load_with_provenance() -> None:
     from flightsvc.trackers import SHIPPED_WEIGHTS, make_tracker
 
-    path = Path(__file__).resolve().parents[1] / "perception" / "tracking" / "weights" / SHIPPED_WEIGHTS
+    path = Path(__file__).resolve().parents[2] / "perception" / "tracking" / "weights" / SHIPPED_WEIGHTS
     if not path.is_file():
         pytest.skip("no shipped weights")
     assert path.stat().st_size < 1_000_000

@@ -218,6 +218,15 @@ class CameraConfig:
     stream_on_track: bool = False           # start 275 at the default rate on TRACK_* if nobody asked
     duplicate_window_us: int = 3_000_000
     allowed_system_ids: frozenset[int] | None = None  # None: accept commands from any sysid
+    min_target_px: float = 2.0
+    """TRACK_RECTANGLE / TRACK_POINT whose target, inside the image, is narrower or lower than this
+    are DENIED (a tracker cannot start on them)."""
+    default_point_radius: float = 0.05
+    """TRACK_POINT without a radius (NaN): a target this fraction of the image width across each way."""
+    refusal_log_burst: int = 5
+    refusal_log_interval_us: int = 10_000_000
+    """Refused commands are logged one line each for the first ``refusal_log_burst`` in an interval,
+    then once per interval as a count (a flood of hostile commands must not flood the log)."""
     stream_burst: float = 2.0
     """Streams are rate-limited by a token bucket (one token per interval, this many at most). A
     fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
@@ -241,6 +250,9 @@ class CameraConfig:
             raise ValueError("need 0 < min_stream_interval_us <= max_stream_interval_us")
         if not self.min_stream_interval_us <= self.default_stream_interval_us <= self.max_stream_interval_us:
             raise ValueError("default_stream_interval_us must lie within [min, max]")
+        if not (self.min_target_px > 0 and 0 < self.default_point_radius <= 1 and self.refusal_log_burst >= 0
+                and self.refusal_log_interval_us > 0):
+            raise ValueError("min_target_px, default_point_radius, refusal_log_* out of range")
         if not 1.0 <= self.stream_burst <= 10.0:
             raise ValueError(f"stream_burst must be in [1, 10], got {self.stream_burst}")
 
@@ -267,6 +279,30 @@ class CameraStats:
     ignored_not_allowed: int = 0        # sender not in allowed_system_ids
     autopilot_conflicts: int = 0        # vehicle heartbeats from a second sysid
     sent: collections.Counter[str] = field(default_factory=collections.Counter)  # by message name
+
+
+class _RefusalLog:
+    """One log line per refused command for the first few of each interval, then a count."""
+
+    def __init__(self, burst: int, interval_us: int) -> None:
+        self._burst, self._interval_us = burst, interval_us
+        self._window_start: int | None = None
+        self._in_window = 0
+        self.suppressed = 0
+        """Refusals not logged one by one since the last summary."""
+
+    def log(self, line: str, now_us: int | None) -> None:
+        now = now_us if now_us is not None else 0
+        if self._window_start is None or now - self._window_start >= self._interval_us:
+            if self.suppressed:
+                logger.warning("%d more commands refused in the last %.0f s (not logged one by one)",
+                               self.suppressed, self._interval_us / 1e6)
+            self._window_start, self._in_window, self.suppressed = now, 0, 0
+        self._in_window += 1
+        if self._in_window <= self._burst:
+            logger.info("%s", line)
+        else:
+            self.suppressed += 1
 
 
 @dataclass(slots=True)
@@ -358,6 +394,7 @@ class CameraComponent:
         self._autopilot: HeartbeatIn | None = None
         self._boot_us: int | None = None
         self._next_heartbeat_us: int | None = None
+        self._refusals = _RefusalLog(self.config.refusal_log_burst, self.config.refusal_log_interval_us)
         self._streams: dict[int, _Stream] = {}
         self._track: TrackStatusInput | None = None
         self._geo: GeoStatusInput | None = None
@@ -518,7 +555,7 @@ class CameraComponent:
             if broadcast:
                 self.stats.ignored_broadcast += 1
                 return []
-            return self._ack(cmd, _Reply(MavResult.UNSUPPORTED, reason="unknown command"))
+            return self._ack(cmd, _Reply(MavResult.UNSUPPORTED, reason="unknown command"), now_us=now_us)
 
         key = (cmd.src_system, cmd.src_component, cmd.command)
         prev = self._recent.get(key)
@@ -529,7 +566,7 @@ class CameraComponent:
             self.stats.duplicates += 1
             logger.debug("retransmission of command %d (confirmation %d): re-ACK %s",
                          cmd.command, cmd.confirmation, prev.result.name)
-            return self._ack(cmd, _Reply(prev.result, reason="retransmission"), count=False)
+            return self._ack(cmd, _Reply(prev.result, reason="retransmission"), count=False, now_us=now_us)
 
         reply = handler(cmd, now_us, broadcast)
         if reply is None:  # broadcast for something that is not ours to answer
@@ -539,18 +576,21 @@ class CameraComponent:
         self._recent[key] = _Recent(cmd.confirmation, cmd.params, reply.result, now_us)
         if reply.request is not None and reply.result is MavResult.ACCEPTED:
             self._requests.append(reply.request)
-        return self._ack(cmd, reply)
+        return self._ack(cmd, reply, now_us=now_us)
 
-    def _ack(self, cmd: CommandIn, reply: _Reply, *, count: bool = True) -> list[MavMessage]:
+    def _ack(self, cmd: CommandIn, reply: _Reply, *, count: bool = True,
+             now_us: int | None = None) -> list[MavMessage]:
         if count:
             self.stats.commands[cmd.command] += 1
             if reply.result is MavResult.DENIED:
                 self.stats.denied_bad_input += 1
         self.stats.acks[reply.result.name] += 1
-        routine = reply.result is MavResult.ACCEPTED and reply.request is None
-        level = logging.DEBUG if routine else logging.INFO
-        logger.log(level, "command %d from %d/%d -> %s%s", cmd.command, cmd.src_system, cmd.src_component,
-                   reply.result.name, f" ({reply.reason})" if reply.reason else "")
+        line = (f"command {cmd.command} from {cmd.src_system}/{cmd.src_component} -> {reply.result.name}"
+                + (f" ({reply.reason})" if reply.reason else ""))
+        if reply.result is MavResult.ACCEPTED:
+            logger.log(logging.DEBUG if reply.request is None else logging.INFO, "%s", line)
+        else:
+            self._refusals.log(line, self._boot_us if now_us is None else now_us)
         ack = command_ack(command=cmd.command, result=reply.result,
                           target_system=cmd.src_system, target_component=cmd.src_component)
         out = [self._sent(ack)]
@@ -625,6 +665,15 @@ class CameraComponent:
             return _Reply(MavResult.DENIED, reason=f"point ({x}, {y}) outside 0..1")
         if not (math.isnan(radius) or _unit(radius)):
             return _Reply(MavResult.DENIED, reason=f"radius {radius} outside 0..1")
+        r = self.config.default_point_radius if math.isnan(radius) else radius
+        w_img, h_img = self.config.resolution_h_px, self.config.resolution_v_px
+        r_px = r * w_img
+        w_px = min(x * w_img + r_px, w_img) - max(x * w_img - r_px, 0.0)
+        h_px = min(y * h_img + r_px, h_img) - max(y * h_img - r_px, 0.0)
+        if min(w_px, h_px) < self.config.min_target_px:
+            return _Reply(MavResult.DENIED, reason=(
+                f"point target {w_px:.2f} x {h_px:.2f} px inside the image, need "
+                f"{self.config.min_target_px:g} px (radius {radius})"))
         self._maybe_autostart(now_us)
         req = TrackPointRequest(now_us, (cmd.src_system, cmd.src_component), x, y,
                                 None if math.isnan(radius) else radius)
@@ -638,8 +687,9 @@ class CameraComponent:
             return _Reply(MavResult.DENIED, reason=f"rectangle {tlx, tly, brx, bry} outside 0..1")
         w_px = (brx - tlx) * self.config.resolution_h_px
         h_px = (bry - tly) * self.config.resolution_v_px
-        if w_px < 1.0 or h_px < 1.0:
-            return _Reply(MavResult.DENIED, reason=f"degenerate rectangle ({w_px:.2f} x {h_px:.2f} px)")
+        if min(w_px, h_px) < self.config.min_target_px:
+            return _Reply(MavResult.DENIED, reason=(
+                f"degenerate rectangle ({w_px:.2f} x {h_px:.2f} px, need {self.config.min_target_px:g} px)"))
         self._maybe_autostart(now_us)
         req = TrackRectangleRequest(now_us, (cmd.src_system, cmd.src_component), tlx, tly, brx, bry)
         return _Reply(MavResult.ACCEPTED, request=req,

@@ -57,25 +57,25 @@ from mav_bridge.targets import (
 from perception.boxes import clip_px, px_to_norm, rect_norm_to_px
 from perception.types import BoxPx, TrackResult, TrackState
 
-__all__ = ["DEFAULT_POINT_RADIUS_NORM", "Actuator", "Link", "Outbox", "operator_commands"]
+__all__ = ["Actuator", "Link", "Outbox", "operator_commands"]
 
 log = logging.getLogger("flightsvc.service")
 
 GIMBAL_DEVICE_ATTITUDE_STATUS_ID = 285
-DEFAULT_POINT_RADIUS_NORM = 0.05
-"""TRACK_POINT without a radius: a box 10 % of the image width across."""
 
 
-def operator_commands(requests: list[OperatorRequest], width: int, height: int,
+def operator_commands(requests: list[OperatorRequest], width: int, height: int, *,
+                      default_radius: float,
                       ) -> list[tuple[BoxPx | None, bool]]:
-    """The component's operator requests as ``(box, point)`` commands in pixels (``None``: stop)."""
+    """The component's operator requests as ``(box, point)`` commands in pixels (``None``: stop);
+    a point without a radius gets ``default_radius`` (the component's, which checked its size)."""
     out: list[tuple[BoxPx | None, bool]] = []
     for req in requests:
         if isinstance(req, TrackRectangleRequest):
             out.append((rect_norm_to_px(req.top_left_x, req.top_left_y, req.bottom_right_x,
                                         req.bottom_right_y, width, height), False))
         elif isinstance(req, TrackPointRequest):
-            r = (req.radius if req.radius is not None else DEFAULT_POINT_RADIUS_NORM) * width
+            r = (req.radius if req.radius is not None else default_radius) * width
             box = BoxPx(req.x * width - r, req.y * height - r, 2 * r, 2 * r)
             out.append((clip_px(box, width, height) or box, True))
         elif isinstance(req, StopTrackingRequest):

@@ -358,7 +358,8 @@ class FlightService(Lifecycle):
 
     def _apply_requests(self, requests: list[OperatorRequest], now_us: int) -> None:
         k = self.intrinsics
-        for box, point in operator_commands(requests, k.width, k.height):
+        radius = self.component.config.default_point_radius
+        for box, point in operator_commands(requests, k.width, k.height, default_radius=radius):
             self._command(box, point=point, now_us=now_us)
 
     def _command(self, box: BoxPx | None, *, now_us: int, point: bool = False) -> None:

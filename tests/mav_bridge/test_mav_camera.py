@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import pytest
@@ -453,3 +454,42 @@ def test_signed_link_end_to_end() -> None:
     got = rig.send(signer.cmd(2010))
     assert acks(got) == [(2010, ACCEPTED)]
     assert got[0].get_signed()
+
+
+@pytest.mark.parametrize(("x", "y", "radius"), [
+    (0.0, 0.5, 0.0),        # the hostile point seen in the wild: 0 x 0 px at the left edge
+    (0.5, 0.5, 0.001),      # 0.64 px across
+    (0.0, 0.0, 0.002),      # in the corner: a quarter of a 2.6 px box lies in the image
+])
+def test_a_point_too_small_to_track_is_denied(x: float, y: float, radius: float) -> None:
+    rig = Rig()
+    (ack,) = rig.send(rig.gcs.cmd(2004, x, y, radius))
+    assert ack.result == DENIED
+    assert rig.cam.drain_requests() == []
+    assert rig.cam.stats.denied_bad_input == 1
+    (ok,) = rig.send(rig.gcs.cmd(2004, 0.5, 0.5, 0.01))  # 12.8 px across: accepted
+    assert ok.result == ACCEPTED
+
+
+def test_a_rectangle_narrower_than_min_target_px_is_denied() -> None:
+    rig = Rig(CameraConfig(system_id=1, min_target_px=4.0))
+    (ack,) = rig.send(rig.gcs.cmd(2005, 0.5, 0.5, 0.5 + 3.0 / 640, 0.6))
+    assert ack.result == DENIED
+    (ok,) = rig.send(rig.gcs.cmd(2005, 0.5, 0.5, 0.5 + 5.0 / 640, 0.6))
+    assert ok.result == ACCEPTED
+
+
+def test_refusals_are_logged_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
+    rig = Rig(CameraConfig(system_id=1, refusal_log_burst=3, refusal_log_interval_us=1_000_000))
+    with caplog.at_level(logging.INFO, logger="mav_bridge.camera"):
+        for k in range(200):                       # a flood: 200 hostile commands in 0.2 s
+            rig.now_us += 1_000
+            (ack,) = rig.send(rig.gcs.cmd(2005, NAN, k / 1000, 0.2, 0.2))  # each one different
+            assert ack.result == DENIED           # every one answered and counted
+        refused = [r for r in caplog.records if "-> DENIED" in r.getMessage()]
+        assert len(refused) == 3                   # the first few, one line each
+        rig.now_us += 1_000_000                    # the next interval: a summary, then lines again
+        rig.send(rig.gcs.cmd(2005, NAN, 0.1, 0.2, 0.2))
+    summaries = [r for r in caplog.records if "more commands refused" in r.getMessage()]
+    assert [r.getMessage().split()[0] for r in summaries] == ["197"]
+    assert rig.cam.stats.denied_bad_input == 201

@@ -28,7 +28,7 @@ from flightsvc.lab.scenario import COMMAND_TIME_S, closed_loop_mock_config, clos
 from flightsvc.lab.synthetic_driver import FrameTruth, SyntheticSource
 from flightsvc.service import ComponentConfig, FlightService, FrameRecord
 from flightsvc.trackers import make_tracker
-from perception.types import Frame, TrackState
+from perception.types import Frame
 from sim.mock_autopilot import Direction, Flavour, MockAutopilot, MockAutopilotRunner, Recorder
 
 if TYPE_CHECKING:
@@ -47,21 +47,14 @@ the scene's truth of a frame)."""
 
 
 @dataclass(frozen=True, slots=True)
-class FlightRecord:
-    """One frame of a simulated flight: what the service did (its :class:`FrameRecord`) joined
-    with what the scene knows of the same frame (the synthetic driver's truth)."""
+class FlightRecord(FrameRecord):
+    """One frame of a simulated flight: what the service did (its :class:`FrameRecord`; the gimbal
+    angles here are the attitude the frame was rendered from, the scene's truth) joined with what
+    the scene knows of the same frame (the synthetic driver's truth)."""
 
-    t_us: int
     truth_box: tuple[float, float, float, float] | None
     truth_centre_px: tuple[float, float] | None
     truth_offset_ned_m: tuple[float, float, float] | None   # target minus camera position
-    track_box: tuple[float, float, float, float] | None
-    state: TrackState
-    gimbal_pitch_rad: float
-    """The attitude the frame was rendered from (the scene's truth), else the reported one."""
-    gimbal_yaw_rad: float
-    process_ms: float
-    geo_lat_lon: tuple[float, float] | None
 
 
 FlightSink = Callable[[Frame, FlightRecord], None]

@@ -299,6 +299,8 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
     "frames_dropped": "Frames overwritten in the latest-wins slot before the tracker took them "
                       "(a simulated camera also counts frames it could not render in time).",
     "frame_errors": "Frames whose processing raised.",
+    "frames_out_of_order": "Frames dropped because their time was not after the previous frame's.",
+    "tracker_errors": "Tracker updates or restarts that raised (restarted on the last reliable box).",
     "event_packets": "Event packets taken from the event source.",
     "events": "Events handed to the tracker.",
     "event_packets_dropped": "Event packets dropped by the bounded event queue.",

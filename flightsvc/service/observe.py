@@ -8,6 +8,7 @@ packet assembled) on :class:`~flightsvc.stats.ServiceStats`.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import AsyncGenerator, Callable
 
@@ -24,6 +25,8 @@ from flightsvc.stats import ServiceStats
 from perception.types import Frame, Observation
 
 __all__ = ["Intake"]
+
+log = logging.getLogger("flightsvc.service")
 
 
 class Intake:
@@ -42,6 +45,7 @@ class Intake:
         """When the current frame was taken from the source."""
         self.origin_ns = 0
         """When the current frame arrived from the camera (its slot), else when it was taken."""
+        self._last_t_us: int | None = None
 
     def stream(self) -> AsyncGenerator[Observation, None]:
         """The source's observations (enter the source first; ``aclose`` the stream when done)."""
@@ -57,12 +61,22 @@ class Intake:
             self.origin_ns = self.taken_ns
 
     async def next(self, stream: AsyncGenerator[Observation, None]) -> Observation | None:
-        """The next observation (``None``: the source ended); a stalled source is a ``DriverError``."""
-        try:
-            obs = await anext(stream, None)
-        except SourceStalledError as exc:
-            raise DriverError(self.source.name, str(exc)) from None
+        """The next observation (``None``: the source ended); a stalled source is a ``DriverError``.
+        A frame not later than the one before (a clock jump back, a repeated frame) is dropped and
+        counted (``frames_out_of_order``): the tracker never sees time run backwards."""
+        while True:
+            try:
+                obs = await anext(stream, None)
+            except SourceStalledError as exc:
+                raise DriverError(self.source.name, str(exc)) from None
+            if obs is None or self._last_t_us is None or obs.t_us > self._last_t_us:
+                break
+            self._stats.inc("frames_out_of_order")
+            if self._stats.counter("frames_out_of_order") <= 5:  # the count is in health and metrics
+                log.warning("frame at %d us dropped: not after the previous one (%d us)", obs.t_us,
+                            self._last_t_us)
         if obs is not None:
+            self._last_t_us = obs.t_us
             self._stats.inc("frames")
             if obs.events is not None:
                 self._stats.observe("events", (self._clock_ns() - self.taken_ns) / 1e6)

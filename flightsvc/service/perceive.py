@@ -64,6 +64,12 @@ class Perceiver:
         self.point_mode = False
         self.last: TrackResult | None = None
         self._spare: Future[Tracker] | None = None
+        self._reliable_box: BoxPx | None = None
+        """The last box the tracker reported as TRACKING (what a restart starts from)."""
+        self._restart_box: BoxPx | None = None
+        self.failures = 0
+        """Tracker updates (and restarts) that raised."""
+        self._failure_kinds: set[str] = set()
         self.cpu_s = 0.0
         """CPU seconds the worker spent on perception."""
 
@@ -88,9 +94,11 @@ class Perceiver:
     def command(self, box: BoxPx | None, *, point: bool = False) -> None:
         """Track ``box`` from the next frame on (``None``: stop tracking now)."""
         self.generation += 1
+        self._restart_box = None
         if box is None:
             self.tracker = None
             self.last = None
+            self._reliable_box = None
             self.pending = (CommandKind.STOP, None)
         else:
             self.pending = (CommandKind.POINT if point else CommandKind.RECTANGLE, box)
@@ -111,11 +119,50 @@ class Perceiver:
             tracker = await self._run(self._start, obs, command.box)
             if self.generation == generation:  # no stop/new target while it was starting
                 self.tracker = tracker
+            self._reliable_box = command.box
             result = TrackResult(obs.t_us, command.box, 1.0, TrackState.TRACKING)
+        elif self.tracker is not None and self._restart_box is not None:
+            result = await self._restart(obs, self._restart_box)
         elif self.tracker is not None:
-            result = await self._run(self._update, self.tracker, obs)
+            try:
+                result = await self._run(self._update, self.tracker, obs)
+            except Exception as exc:  # the tracker failed on this frame: coast, restart on the next
+                result = self._failed(obs, exc)
+        if result is not None and result.state is TrackState.TRACKING and result.box is not None:
+            self._reliable_box = result.box
         self.last = result
         return result, command
+
+    def _failed(self, obs: Observation, exc: Exception) -> TrackResult:
+        """A tracker update raised: counted, logged (the traceback once per kind of failure), and the
+        tracker is started afresh on the next frame from the last box it tracked for sure."""
+        self.failures += 1
+        kind = f"{type(exc).__name__}: {exc}"[:200]
+        if kind not in self._failure_kinds:
+            self._failure_kinds.add(kind)
+            log.error("tracker %r failed on the frame at %d us; restarting it on its last reliable "
+                      "box", self.tracker_name, obs.t_us, exc_info=exc)
+        else:
+            log.debug("tracker %r failed again (%s), %d failures", self.tracker_name, kind, self.failures)
+        self._restart_box = self._reliable_box
+        if self._restart_box is None:  # never tracked for sure: nothing to restart from
+            self.tracker = None
+            return TrackResult(obs.t_us, None, 0.0, TrackState.LOST)
+        return TrackResult(obs.t_us, self._restart_box, 0.0, TrackState.COASTING)
+
+    async def _restart(self, obs: Observation, box: BoxPx) -> TrackResult:
+        self._restart_box = None
+        generation = self.generation
+        try:
+            tracker = await self._run(self._start, obs, box)
+        except Exception:  # the restart failed too: give the target up
+            self.failures += 1
+            log.exception("restarting tracker %r failed; target lost", self.tracker_name)
+            self.tracker = None
+            return TrackResult(obs.t_us, None, 0.0, TrackState.LOST)
+        if self.generation == generation:
+            self.tracker = tracker
+        return TrackResult(obs.t_us, box, 0.5, TrackState.COASTING)
 
     # ------------------------------------------------------------------ in the worker
 

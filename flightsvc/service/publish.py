@@ -52,6 +52,7 @@ class Vitals:
     autopilot_hb_ns: int | None = None
     gimbal: GimbalController | None = None
     autopilot_seen: bool = False
+    tracker_errors: int = 0
 
     @property
     def tracker_state(self) -> TrackState:
@@ -67,6 +68,7 @@ def collect_stats(st: ServiceStats, v: Vitals, *, now_ns: int | None = None) -> 
     st.set_counter("event_packets_dropped", src.event_packets_dropped)
     st.set_counter("events_dropped", src.events_dropped)
     st.set_counter("frame_errors", v.frame_errors)
+    st.set_counter("tracker_errors", v.tracker_errors)
     codec = v.codec.stats
     st.set_counter("mavlink_decoded", codec.decoded)
     st.set_counter("mavlink_bad_crc", codec.bad_crc)

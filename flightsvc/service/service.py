@@ -120,6 +120,7 @@ class FlightService(Lifecycle):
         self._ready = False
         self._autopilot_hb_ns: int | None = None
         self.errors = 0
+        self._error_kinds: set[str] = set()
         self.last_health: dict[str, object] | None = None
 
     # ------------------------------------------------------------------ what tests and tools read
@@ -179,7 +180,8 @@ class FlightService(Lifecycle):
             mqtt_connected=self._mqtt is not None and self._mqtt.connected,
             link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
             gimbal=act.gimbal if act is not None else None,
-            autopilot_seen=act is not None and act.component.autopilot is not None)
+            autopilot_seen=act is not None and act.component.autopilot is not None,
+            tracker_errors=self.perceiver.failures)
 
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""
@@ -276,9 +278,14 @@ class FlightService(Lifecycle):
                     self._command(cmd.box, point=cmd.kind is CommandKind.POINT, now_us=t0)
             try:
                 await self._process(obs, t0, state_us, self.intake.origin_ns)
-            except Exception:  # the per-frame boundary: one bad frame must not stop the service
+            except Exception as exc:  # the per-frame boundary: one bad frame must not stop the service
                 self.errors += 1
-                log.exception("processing the frame at %d us failed", obs.t_us)
+                kind = f"{type(exc).__name__}: {exc}"[:200]
+                if kind not in self._error_kinds:  # the traceback once per kind; the count in health
+                    self._error_kinds.add(kind)
+                    log.exception("processing the frame at %d us failed", obs.t_us)
+                else:
+                    log.debug("processing the frame at %d us failed again: %s", obs.t_us, kind)
             obs = await self.intake.next(stream)
         raise _SourceEnded
 

@@ -438,7 +438,9 @@ PINNED_FAMILIES: dict[str, tuple[str, dict[str, set[str]]]] = {
     "flightsvc_stage_latency_invalid_total": ("counter", {
         "flightsvc_stage_latency_invalid_total": {"stage"}}),
     **{f"flightsvc_{name}_total": ("counter", {f"flightsvc_{name}_total": set()}) for name in (
-        "frames", "frames_received", "frames_dropped", "frame_errors", "event_packets", "events",
+        "frames", "frames_received", "frames_dropped", "frame_errors", "frames_out_of_order",
+        "tracker_errors", "event_packets",
+        "events",
         "event_packets_dropped", "events_dropped", "mavlink_decoded", "mavlink_bad_crc",
         "mavlink_garbage_bytes", "mavlink_unsigned_refused", "mqtt_published", "mqtt_dropped",
         "mqtt_reconnects", "commands", "recorder_dropped")},
@@ -464,7 +466,7 @@ def _populated_stats() -> ServiceStats:
 
 def test_metric_family_names_types_and_labels_are_pinned() -> None:
     fams = parse_exposition(_populated_stats().render_prometheus())
-    assert len(PINNED_FAMILIES) == 23
+    assert len(PINNED_FAMILIES) == 25  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
     got = {name: (fam.type, {n: set(labels) for n, labels, _ in fam.samples}) for name, fam in fams.items()}
     assert got == PINNED_FAMILIES
     # no extra series from prometheus_client's own metric objects (``_created``, process or GC collectors)

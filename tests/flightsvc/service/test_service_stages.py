@@ -320,3 +320,78 @@ def test_a_tracker_that_times_its_phases_feeds_the_voxelise_stage() -> None:
     assert stats.stage("voxelise").count == 1
     assert stats.stage("voxelise").quantile(0.5) == pytest.approx(1.5, rel=0.3)
     assert built  # built by the factory, as the service builds them
+
+
+class FlakyTracker(StubTracker):
+    """Raises on the updates whose index is in ``fail_on``."""
+
+    fail_on: frozenset[int] = frozenset()
+
+    def update(self, obs: Observation) -> TrackResult:
+        if len(self.seen) in self.fail_on:
+            self.seen.append(-2)
+            raise RuntimeError("numerical trouble")
+        return super().update(obs)
+
+
+def test_a_tracker_that_raises_is_restarted_on_its_last_reliable_box(
+        caplog: pytest.LogCaptureFixture) -> None:
+    built: list[StubTracker] = []
+
+    def factory(name: str) -> StubTracker:
+        t = FlakyTracker(len(built))
+        t.fail_on = frozenset({1, 2}) if not built else frozenset()
+        built.append(t)
+        return t
+
+    p = Perceiver("flaky", factory, ServiceStats(), executor=InlineExecutor(), threads=None)
+    p.start()
+    p.command(BoxPx(10, 20, 8, 6))
+    asyncio.run(p.process(_obs(0)))              # initialise
+    first = asyncio.run(p.process(_obs(100)))[0]  # update 0: fine, box moved to x = 11
+    assert first is not None and first.box == BoxPx(11, 20, 8, 6)
+    with caplog.at_level("DEBUG", logger="flightsvc.service.perceive"):
+        failed = asyncio.run(p.process(_obs(200)))[0]  # update 1 raises
+        assert failed is not None and failed.state is TrackState.COASTING
+        assert failed.box == BoxPx(11, 20, 8, 6)      # held on the last reliable box
+        restarted = asyncio.run(p.process(_obs(300)))[0]  # a fresh tracker on that box
+        assert restarted is not None and restarted.state is TrackState.COASTING
+        assert p.tracker is not built[0] and isinstance(p.tracker, StubTracker)
+        assert p.tracker.box == BoxPx(11, 20, 8, 6)
+        after = asyncio.run(p.process(_obs(400)))[0]  # and it tracks on
+    assert after is not None and after.state is TrackState.TRACKING and after.box == BoxPx(12, 20, 8, 6)
+    assert p.failures == 1
+    tracebacks = [r for r in caplog.records if r.exc_info is not None]
+    assert len(tracebacks) == 1                      # logged once, with the traceback
+
+
+def test_a_tracker_that_fails_before_it_tracked_anything_gives_the_target_up() -> None:
+    def factory(name: str) -> StubTracker:
+        t = FlakyTracker(0)
+        t.fail_on = frozenset({0})
+        return t
+
+    p = Perceiver("flaky", factory, ServiceStats(), executor=InlineExecutor(), threads=None)
+    p.start()
+    p.command(BoxPx(10, 20, 8, 6))
+    asyncio.run(p.process(_obs(0)))
+    # the command box itself counts as reliable: restarted there
+    failed = asyncio.run(p.process(_obs(100)))[0]
+    assert failed is not None and failed.state is TrackState.COASTING and p.failures == 1
+
+
+def test_intake_drops_frames_whose_time_runs_backwards() -> None:
+    stats = ServiceStats()
+    times = [0, 50_000, 50_000, 30_000, 100_000]  # a repeat and a clock jump back
+    src = FakeSource([Frame(t, np.zeros((H, W), np.uint8), Modality.GRAY) for t in times], arrival_ns=None)
+    intake = Intake(src, stats)
+
+    async def take() -> list[int]:
+        stream = intake.stream()
+        out = []
+        while (obs := await intake.next(stream)) is not None:
+            out.append(obs.t_us)
+        return out
+
+    assert asyncio.run(take()) == [0, 50_000, 100_000]
+    assert stats.counter("frames_out_of_order") == 2 and stats.counter("frames") == 3

@@ -286,6 +286,8 @@ class GimbalController:
         self._yaw = _Axis(self.config.yaw)
         self._pitch = _Axis(self.config.pitch)
         self._last_step_us: int | None = None
+        self._recent_dt_s: collections.deque[float] = collections.deque(maxlen=5)
+        """The last few update intervals: the rate cap plans for the longest of them."""
         self._coast_since_us: int | None = None
         self._command = RateCommand(0, 0.0, 0.0, moving=False)
         self._next_send_us: int | None = None
@@ -389,6 +391,8 @@ class GimbalController:
         self.stats.steps += 1
         dt_s = 0.0 if self._last_step_us is None else max(0.0, (now_us - self._last_step_us) * 1e-6)
         self._last_step_us = now_us
+        if dt_s > 0:
+            self._recent_dt_s.append(dt_s)
         if coasting:
             if self._coast_since_us is None:
                 self._coast_since_us = now_us
@@ -410,7 +414,10 @@ class GimbalController:
             comp = self._yaw_gain_compensation()
             yaw_err = norm_error_to_angle_rad(ex, cfg.hfov_rad) * comp
             pitch_err = -norm_error_to_angle_rad(ey, cfg.vfov_rad)  # target below → pitch down
-            yaw_cap, pitch_cap = self._rate_caps(dt_s, comp, target_size_norm)
+            # plan for the longest recent interval (on a loaded computer the next one can be as
+            # long); before any is known, for the longest the controller waits (input_timeout_us)
+            planned = max(self._recent_dt_s, default=cfg.input_timeout_us * 1e-6)
+            yaw_cap, pitch_cap = self._rate_caps(planned, comp, target_size_norm)
             yaw_rate, sat_y = self._yaw.update(yaw_err, dt_s, cfg, yaw_cap)
             pitch_rate, sat_p = self._pitch.update(pitch_err, dt_s, cfg, pitch_cap)
             self.stats.saturated_steps += int(sat_y or sat_p)
@@ -464,6 +471,7 @@ class GimbalController:
         self._pitch.reset()
         self._coast_since_us = None
         self._last_step_us = None
+        self._recent_dt_s.clear()
         self._command = RateCommand(0, 0.0, 0.0, moving=False)
         self._legacy_angles_deg = None
 

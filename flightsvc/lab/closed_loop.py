@@ -80,6 +80,7 @@ class LoopMetrics:
 
     initial_offset: float          # |error| on the command frame
     settling_s: float              # first time after which |error| <= band for good (NaN: never)
+    settling_frames: int | None    # processed frames from the command to that time (None: never)
     overshoot: float               # largest error past the centre on the far side (fraction of width)
     within_band_after_3s: float    # fraction of frames with |error| <= band, from 3 s on
     band: float
@@ -128,15 +129,17 @@ def loop_metrics(records: list[FlightRecord], command_t_us: int, width: int, hei
     t = np.array([(r.t_us - command_t_us) / 1e6 for r in recs])
     mag, ex = _errors(recs, width, height)
     out = ~(mag <= band)  # NaN (out of view) counts as outside
-    settling = math.nan
+    settling, settling_frames = math.nan, None
     if not out[-1]:
         last_out = np.flatnonzero(out)
-        settling = float(t[last_out[-1] + 1]) if last_out.size else 0.0
+        settling_frames = int(last_out[-1] + 1) if last_out.size else 0
+        settling = float(t[settling_frames])
     side = np.sign(ex[0]) if np.isfinite(ex[0]) else 0.0
     overshoot = float(np.nanmax(np.maximum(-side * ex, 0.0))) if side else math.nan
     late = ~out[t >= 3.0]
     return LoopMetrics(
-        initial_offset=float(mag[0]), settling_s=settling, overshoot=overshoot,
+        initial_offset=float(mag[0]), settling_s=settling, settling_frames=settling_frames,
+        overshoot=overshoot,
         within_band_after_3s=float(late.mean()) if late.size else math.nan, band=band,
         frames=len(recs),
     )

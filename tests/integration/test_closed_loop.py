@@ -33,11 +33,12 @@ def test_loop_metrics_hand_computed() -> None:
     m = loop_metrics(recs, command_t_us=1_000_000, width=100, height=100)
     assert m.initial_offset == pytest.approx(0.30)
     assert m.settling_s == pytest.approx(3.0)      # first in band at t=4 s (3 s after command)
+    assert m.settling_frames == 2                  # the 3rd frame after the command
     assert m.overshoot == pytest.approx(0.02)      # crossed to the other side by 2 px
     assert m.within_band_after_3s == pytest.approx(1.0)
     # losing the target (out of view) counts as outside the band and un-settles
     m2 = loop_metrics([*recs, _rec(7.0, None)], 1_000_000, 100, 100)
-    assert math.isnan(m2.settling_s)
+    assert math.isnan(m2.settling_s) and m2.settling_frames is None
     assert m2.within_band_after_3s == pytest.approx(3 / 4)
 
 
@@ -49,7 +50,9 @@ def test_closed_loop_centres_the_target(flavour: Flavour) -> None:
     assert result.ack_result == 0  # MAV_RESULT_ACCEPTED
     assert m.initial_offset >= 0.25
     assert m.within_band_after_3s >= 0.9, m
-    assert m.settling_s <= 3.0, m
+    # settled within 60 processed frames (3 s at the scene's 20 fps): counted in frames, not in
+    # wall-clock seconds, so a loaded machine that processes fewer frames per second does not fail it
+    assert m.settling_frames is not None and m.settling_frames <= 60, m
     counts = result.message_counts
     setpoint = ("GIMBAL_MANAGER_SET_PITCHYAW" if flavour is Flavour.ARDUPILOT
                 else "GIMBAL_MANAGER_SET_ATTITUDE")

@@ -203,7 +203,7 @@ def test_end_to_end_gcs_track_mqtt_broker_outage_recording(flavour: Flavour, tmp
     held = [r for r in result.records if r.t_us < seen.stop_t_us]
     m = loop_metrics(held, result.command_t_us, result.width, result.height)
     assert m.initial_offset >= 0.25, m
-    assert m.settling_s <= 3.0, m
+    assert m.settling_frames is not None and m.settling_frames <= 60, m  # 3 s at 20 fps, in frames
     assert m.within_band_after_3s >= 0.9, m
     assert (seen.stop_t_us - result.command_t_us) / 1e6 >= LISTEN_S + DOWN_S  # incl. the outage
     # 5. MQTT track messages: every one in the documented schema, geo once tracking

@@ -435,7 +435,11 @@ def test_fast_updates_of_a_big_box_leave_the_rate_alone() -> None:
 
     free = yaw_rates(None)  # no box size given: only max_rate limits
     assert max(free) > math.radians(80)
-    assert yaw_rates((0.3, 0.3)) == free  # a big box at 25 Hz: the cap does not bind
+    big = yaw_rates((0.3, 0.3))
+    # the first step knows no interval yet and plans for input_timeout_us (0.3 s): half a 0.3 box
+    assert big[0] == pytest.approx(math.atan(2 * 0.15 * math.tan(HFOV / 2)) / 0.3, rel=1e-6)
+    assert big[0] < free[0]
+    assert big[3:] == free[3:]  # a big box at 25 Hz: from then on the cap does not bind
     # a small one: it does, from the 2nd step on (once the update interval is known)
     assert max(yaw_rates((0.02, 0.02))[1:]) < 0.5 * max(free)
 
@@ -445,3 +449,18 @@ def test_rate_cap_settings_are_validated() -> None:
         GimbalConfig(max_shift_boxes_per_update=0.0)
     with pytest.raises(ValueError, match="min_search_norm"):
         GimbalConfig(min_search_norm=1.5)
+
+
+def test_the_rate_cap_plans_for_the_longest_recent_interval() -> None:
+    # updates 50 ms apart, one 400 ms gap (the tracker stalled), then 50 ms again: the cap stays
+    # at the 400 ms figure for the next few updates instead of springing back at once
+    rig = _started("px4")
+    caps = []
+    for dt_us in [50_000] * 5 + [400_000] + [50_000] * 6:
+        rig.now_us += dt_us
+        rig.ctrl.step(0.4, 0.0, rig.now_us, True, target_size_norm=(0.05, 0.05))
+        caps.append(abs(rig.ctrl.command.yaw_rate_rad_s))
+    slow_cap = math.atan(2 * 0.5 * 0.05 * math.tan(HFOV / 2)) / 0.4
+    assert caps[5] == pytest.approx(slow_cap, rel=1e-6)
+    assert all(c <= slow_cap * (1 + 1e-9) for c in caps[5:10])  # the stall is in the last 5 intervals
+    assert caps[11] > 2 * slow_cap                               # then it has aged out

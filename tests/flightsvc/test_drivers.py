@@ -226,7 +226,8 @@ def test_synthetic_clock_origin_arrival_times_cpu_account_and_substeps() -> None
         _small(esim_substeps=0)
     # scene time 0 is due 0.3 s from now: the first frame waits for it
     start = time.monotonic() + 0.3
-    src = _small(events=True, realtime=True, start_monotonic_s=start, esim_substeps=2)
+    # 2 s of scene: a slow first scene build on a loaded machine still finds frames due after it
+    src = _small(events=True, realtime=True, start_monotonic_s=start, esim_substeps=2, duration_s=2.0)
     assert isinstance(src, ArrivalTimedSource) and isinstance(src, CpuAccountedSource)
     assert src.frame_arrival_ns is None
 

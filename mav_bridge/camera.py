@@ -18,9 +18,13 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
   CAMERA_INFORMATION. REQUEST_MESSAGE(275/276/0) one-shots. SET_MESSAGE_INTERVAL(275/276): -1 off,
   0 our default interval, >0 that interval in µs within [min, max]; anything else DENIED.
 * TRACK_POINT / TRACK_RECTANGLE / STOP_TRACKING: Target Camera ID NaN, 0 or our compid; normalised
-  geometry in 0..1 (origin top-left), rectangles at least one pixel wide and high, top-left before
-  bottom-right; NaN where a value is required → DENIED. Accepted commands surface as typed requests
-  (:meth:`drain_requests`); the tracker's state comes back through :meth:`update_track`.
+  geometry in 0..1 (origin top-left), top-left before bottom-right, a target at least
+  ``min_target_px`` (2) wide and high inside the image (a point: its radius, or
+  ``default_point_radius``, clipped to the image); NaN where a value is required → DENIED with the
+  reason. Refusals are logged rate-limited (``refusal_log_burst`` lines per interval, then a count).
+  Accepted commands surface as typed requests (:meth:`drain_requests`); the tracker's state comes
+  back through :meth:`update_track`, and a fresh result goes out on its stream at the next
+  :meth:`poll` (token bucket: the requested rate kept, see ``stream_burst``).
 * A retransmission (same sender, command and params, higher ``confirmation``, within
   ``duplicate_window_us``) is ACKed again with the first result and not re-executed.
 """

@@ -40,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -631,23 +632,29 @@ def _count(mock: Any, name: str, direction: Any) -> int:
     return len(mock.recorder.messages(name, direction))
 
 
+def rotation_between(q0: tuple[float, float, float, float], q1: tuple[float, float, float, float]) -> float:
+    """The angle (rad) of the rotation that takes attitude ``q0`` to ``q1`` (unit quaternions, wxyz).
+    Unlike a difference of Euler angles it has no singularity: near nadir a small turn can swing
+    the Euler yaw by up to 180 degrees."""
+    n0, n1 = math.sqrt(sum(v * v for v in q0)), math.sqrt(sum(v * v for v in q1))
+    if n0 == 0 or n1 == 0:
+        return 0.0
+    dot = abs(sum(a * b for a, b in zip(q0, q1, strict=True))) / (n0 * n1)
+    return 2.0 * math.acos(min(1.0, dot))
+
+
 def _gimbal_rate_deg_s(mock: Any, w0: float, w1: float) -> float | None:
-    """Angle the mock gimbal turned through (pitch and yaw, from its attitude status
-    quaternions) over the window, per second."""
-    from sim.mock_autopilot import Direction, euler_from_quaternion
+    """Angle the mock gimbal turned through over the window (the rotation between successive
+    attitude-status quaternions, summed), per second."""
+    from sim.mock_autopilot import Direction
 
     msgs = mock.recorder.messages("GIMBAL_DEVICE_ATTITUDE_STATUS", Direction.TX,
                                   since_us=round(w0 * 1e6), until_us=round(w1 * 1e6))
     if len(msgs) < 2:
         return None
-    turned = 0.0
-    prev = None
-    for m in msgs:
-        w, x, y, z = (float(v) for v in m.msg.q)
-        _, pitch, yaw = euler_from_quaternion((w, x, y, z))
-        if prev is not None:
-            turned += math.hypot(pitch - prev[0], math.remainder(yaw - prev[1], math.tau))
-        prev = (pitch, yaw)
+    quats: list[tuple[float, float, float, float]] = [
+        (float(m.msg.q[0]), float(m.msg.q[1]), float(m.msg.q[2]), float(m.msg.q[3])) for m in msgs]
+    turned = sum(rotation_between(a, b) for a, b in itertools.pairwise(quats))
     span_s = (int(msgs[-1].t_us) - int(msgs[0].t_us)) / 1e6
     return math.degrees(turned) / span_s if span_s > 0 else None
 

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -129,3 +130,27 @@ def test_bench_service_replay_smoke(tmp_path: Path) -> None:
     report.write_json(out)
     doc = json.loads(out.read_text())
     assert doc["config"]["input"] == str(rec) and doc["config"]["source"] == "replay"
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Z-Y-X Euler angles (rad) → unit quaternion (w, x, y, z)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def test_gimbal_turn_is_measured_without_the_euler_singularity() -> None:
+    from flightsvc.lab.bench_service import rotation_between
+
+    # a 10-degree pitch change is 10 degrees
+    assert math.degrees(rotation_between(_quat(0, -0.5, 0.3), _quat(0, -0.5 + math.radians(10), 0.3))) \
+        == pytest.approx(10.0, rel=1e-6)
+    # looking 0.1 degree short of straight down, then 0.1 degree past it: a 0.2-degree turn, but the
+    # Euler angles jump by 180 degrees in yaw (and roll). Summing Euler differences is how the bench
+    # printed "gimbal moving at 1427.7 deg/s" near nadir; the rotation angle has no such jump
+    p = -math.pi / 2 + math.radians(0.1)
+    assert math.degrees(rotation_between(_quat(0, p, 0), _quat(math.pi, p, math.pi))) \
+        == pytest.approx(0.2, rel=1e-6)
+    assert rotation_between(_quat(0.1, 0.2, 0.3), _quat(0.1, 0.2, 0.3)) == pytest.approx(0.0, abs=1e-7)

@@ -229,3 +229,41 @@ def test_kill_9_leaves_a_recording_readable_to_the_last_flush(tmp_path: Path) ->
     seq = open_sequence(tmp_path / "rec")
     assert len(seq) >= 10
     assert sum(1 for _ in seq.frames()) == len(seq)
+
+
+def test_the_signing_key_never_leaves_the_service(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                  caplog: pytest.LogCaptureFixture) -> None:
+    """#18 security: the key is not in logs, the recording, ``config show`` or error messages."""
+    from flightsvc.cli import main
+    from flightsvc.signing import load_signing_key
+
+    raw = bytes(range(101, 133))
+    key_file = tmp_path / "mav.key"
+    key_file.write_text(raw.hex() + "\n")
+    key = load_signing_key(key_file)
+    assert key == raw
+    needles = [raw.hex(), raw.hex().upper(), repr(raw), str(list(raw))]
+
+    async def fly() -> None:
+        app = FlightService(ComponentConfig(mavlink_url=f"udpin://127.0.0.1:{_free_udp_port()}",
+                                            system_id=1, signing_key=key, tracker="csrt"),
+                            SyntheticSource(width=160, height=120), record_dir=tmp_path / "rec")
+        await app.run(duration_s=1.5)
+        assert raw.hex() not in repr(app.config)
+
+    with caplog.at_level("DEBUG"):
+        asyncio.run(fly())
+        assert main(["config", "show", "--signing-key-file", str(key_file)]) == 0
+        # a run that fails after the key was read (no such recording): its error names no key
+        assert main(["run", "--signing-key-file", str(key_file), "--source", "replay",
+                     "--input", str(tmp_path / "no-such-recording"), "--duration", "0.1"]) == 2
+    out = capsys.readouterr()
+    texts = {"logs": caplog.text, "stdout": out.out, "stderr": out.err}
+    for path in (tmp_path / "rec").rglob("*"):
+        if path.is_file() and path.suffix != ".png":
+            texts[str(path)] = path.read_bytes().decode("latin-1")
+    for where, text in texts.items():
+        for needle in needles:
+            assert needle not in text, f"the signing key is in {where}"
+        assert raw not in text.encode("latin-1"), f"the raw key bytes are in {where}"
+    assert len(texts) > 5  # meta.json, timestamps, tracks, telemetry.tlog, ... were searched

@@ -425,6 +425,7 @@ class MqttStats:
     commands_dropped: int = 0      # valid commands discarded because nobody took them
     health_errors: int = 0         # health_source calls that raised
     last_error: str | None = None  # why the last connection attempt or connection ended
+    auth_failures: int = 0         # connection attempts the broker refused for the credentials
 
 
 @dataclass(slots=True)
@@ -439,6 +440,18 @@ class _Counters:
     commands_dropped: int = 0
     health_errors: int = 0
     last_error: str | None = None
+    auth_failures: int = 0
+
+
+_AUTH_REFUSED = frozenset({4, 5, 0x86, 0x87})
+"""CONNACK codes for refused credentials: MQTT 3.1.1 4 (bad user name or password), 5 (not
+authorised); MQTT 5 0x86, 0x87 (the same)."""
+
+
+def _auth_refused(reason_exc: BaseException) -> bool:
+    rc = getattr(reason_exc, "rc", None)
+    value = getattr(rc, "value", rc)
+    return isinstance(value, int) and value in _AUTH_REFUSED
 
 
 def _honour_cancellation() -> None:
@@ -514,6 +527,7 @@ class MqttPublisher:
         self._connected_evt: asyncio.Event | None = None
         self._commands: asyncio.Queue[Command] | None = None
         self._client: aiomqtt.Client | None = None
+        self._auth_refused = False  # the last connection attempt was refused for its credentials
 
     # -- public API ------------------------------------------------------------------------------
 
@@ -528,7 +542,7 @@ class MqttPublisher:
             connected=self._connected, connects=n.connects, disconnects=n.disconnects,
             connect_failures=n.connect_failures, published=n.published, dropped=n.dropped,
             commands=n.commands, bad_commands=n.bad_commands, commands_dropped=n.commands_dropped,
-            health_errors=n.health_errors, last_error=n.last_error,
+            health_errors=n.health_errors, last_error=n.last_error, auth_failures=n.auth_failures,
         )
 
     @property
@@ -660,6 +674,18 @@ class MqttPublisher:
                     attempt = 0  # a connection that held for a while resets the backoff
             else:
                 self._n.connect_failures += 1
+                if self._auth_refused:
+                    # wrong credentials do not get better by retrying fast: say so once, clearly,
+                    # and retry at the slowest backoff (the broker's users may still be fixed)
+                    self._n.auth_failures += 1
+                    if self._n.auth_failures == 1:
+                        log.error("mqtt: broker %s:%d refused the login%s (%s): check mqtt.username "
+                                  "and mqtt.password; retrying every %.0f s", cfg.host, cfg.port,
+                                  f" of user {cfg.username!r}" if cfg.username else " (no user name)",
+                                  reason, cfg.backoff_max_s)
+                    attempt = 0
+                    await asyncio.sleep(cfg.backoff_max_s)
+                    continue
                 level = logging.WARNING if attempt == 0 else logging.DEBUG
                 log.log(level, "mqtt: cannot connect to %s:%d (attempt %d): %s",
                         cfg.host, cfg.port, attempt + 1, reason)
@@ -685,6 +711,7 @@ class MqttPublisher:
         )
         connected = False
         reason = "session ended"
+        self._auth_refused = False
         self._client = client
         try:
             async with client:
@@ -699,6 +726,7 @@ class MqttPublisher:
                 reason = await self._pump(client)
         except (aiomqtt.MqttError, OSError) as exc:
             reason = _describe(exc)
+            self._auth_refused = not connected and _auth_refused(exc)
         finally:
             self._client = None
             if connected:

@@ -12,6 +12,7 @@ Skips the calling test when the ``mosquitto`` binary is absent (``apt-get instal
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import signal
 import socket
@@ -57,7 +58,9 @@ def _accepts(host: str, port: int) -> bool:
 class MosquittoBroker:
     """One broker process at a time on a fixed loopback port; restartable."""
 
-    def __init__(self, workdir: Path, port: int | None = None, host: str = "127.0.0.1") -> None:
+    def __init__(self, workdir: Path, port: int | None = None, host: str = "127.0.0.1", *,
+                 users: dict[str, str] | None = None) -> None:
+        """``users``: name → password; the broker then refuses anonymous and wrong logins."""
         self.binary = find_mosquitto()
         self.host = host
         self.port = port if port is not None else free_port(host)
@@ -65,9 +68,21 @@ class MosquittoBroker:
         self.config_path = workdir / "mosquitto.conf"
         self.log_path = workdir / "mosquitto.log"
         self._proc: subprocess.Popen[bytes] | None = None
+        auth = "allow_anonymous true\n"
+        if users:
+            passwd = workdir / "passwd"
+            tool = str(Path(self.binary).with_name("mosquitto_passwd"))
+            if not Path(tool).exists():
+                tool = shutil.which("mosquitto_passwd") or tool
+            for k, (user, password) in enumerate(users.items()):
+                subprocess.run([tool, *(["-c"] if k == 0 else []), "-b", str(passwd), user, password],
+                               check=True, capture_output=True, timeout=30)
+            # as root, mosquitto drops to its own user, which cannot read a private temp dir: stay
+            auth = (f"allow_anonymous false\npassword_file {passwd}\n"
+                    + ("user root\n" if os.geteuid() == 0 else ""))
         self.config_path.write_text(
             f"listener {self.port} {self.host}\n"
-            "allow_anonymous true\n"
+            + auth +
             "persistence false\n"
             "log_dest stderr\n"
             "log_type error\n"

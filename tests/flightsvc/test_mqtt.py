@@ -26,6 +26,7 @@ from flightsvc.mqtt import (
     CommandError,
     MqttConfig,
     MqttPublisher,
+    MqttStats,
     StopCommand,
     TrackCommand,
     decode_command,
@@ -467,3 +468,29 @@ def test_leaving_the_context_is_bounded(tmp_path: Path) -> None:
             await pub.__aenter__()
 
     _run(body)
+
+
+def test_wrong_credentials_give_one_clear_error_not_a_retry_storm(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    with MosquittoBroker(tmp_path, users={"drone": "s3cret-pw"}) as broker:
+        async def main() -> tuple[MqttStats, MqttStats]:
+            bad = parse_mqtt_url(broker.url, MqttConfig(username="drone", password="wrong-pw"))
+            async with MqttPublisher(bad) as pub:
+                await asyncio.sleep(2.5)  # the old exponential backoff retried 4 times in this
+                refused = pub.stats
+            good = parse_mqtt_url(broker.url, MqttConfig(username="drone", password="s3cret-pw"))
+            async with MqttPublisher(good) as pub:
+                async with asyncio.timeout(5.0):
+                    await pub.wait_connected()
+                accepted = pub.stats
+            return refused, accepted
+
+        with caplog.at_level(logging.DEBUG, logger="flightsvc.mqtt"):
+            refused, accepted = asyncio.run(main())
+    assert refused.connects == 0 and refused.connect_failures == 1 and refused.auth_failures == 1
+    assert refused.last_error is not None and "Not authorized" in refused.last_error
+    errors = [r.getMessage() for r in caplog.records if "refused the login" in r.getMessage()]
+    assert len(errors) == 1 and "of user 'drone'" in errors[0] and "mqtt.password" in errors[0]
+    assert all("s3cret-pw" not in r.getMessage() and "wrong-pw" not in r.getMessage()
+               for r in caplog.records)  # passwords are never logged
+    assert accepted.connects == 1 and accepted.auth_failures == 0

@@ -56,6 +56,7 @@ import logging
 import math
 import random
 import re
+import ssl
 import time
 from collections.abc import AsyncGenerator, Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -425,7 +426,7 @@ class MqttStats:
     commands_dropped: int = 0      # valid commands discarded because nobody took them
     health_errors: int = 0         # health_source calls that raised
     last_error: str | None = None  # why the last connection attempt or connection ended
-    auth_failures: int = 0         # connection attempts the broker refused for the credentials
+    auth_failures: int = 0         # attempts refused for the credentials or an untrusted certificate
 
 
 @dataclass(slots=True)
@@ -448,10 +449,18 @@ _AUTH_REFUSED = frozenset({4, 5, 0x86, 0x87})
 authorised); MQTT 5 0x86, 0x87 (the same)."""
 
 
-def _auth_refused(reason_exc: BaseException) -> bool:
-    rc = getattr(reason_exc, "rc", None)
+def _refusal(exc: BaseException) -> str | None:
+    """Why retrying soon cannot help (``"login"``: the broker refused the credentials; ``"tls"``:
+    its certificate is not trusted), else ``None``."""
+    rc = getattr(exc, "rc", None)
     value = getattr(rc, "value", rc)
-    return isinstance(value, int) and value in _AUTH_REFUSED
+    if isinstance(value, int) and value in _AUTH_REFUSED:
+        return "login"
+    chain = (exc, exc.__cause__, exc.__context__)
+    if any(isinstance(e, ssl.SSLCertVerificationError) for e in chain) \
+            or "CERTIFICATE_VERIFY_FAILED" in str(exc):
+        return "tls"
+    return None
 
 
 def _honour_cancellation() -> None:
@@ -527,7 +536,8 @@ class MqttPublisher:
         self._connected_evt: asyncio.Event | None = None
         self._commands: asyncio.Queue[Command] | None = None
         self._client: aiomqtt.Client | None = None
-        self._auth_refused = False  # the last connection attempt was refused for its credentials
+        self._refused: str | None = None
+        """Why the last connection attempt cannot succeed by retrying soon (see _refusal)."""
 
     # -- public API ------------------------------------------------------------------------------
 
@@ -674,15 +684,19 @@ class MqttPublisher:
                     attempt = 0  # a connection that held for a while resets the backoff
             else:
                 self._n.connect_failures += 1
-                if self._auth_refused:
-                    # wrong credentials do not get better by retrying fast: say so once, clearly,
-                    # and retry at the slowest backoff (the broker's users may still be fixed)
+                if self._refused is not None:
+                    # wrong credentials or an untrusted certificate do not get better by retrying
+                    # fast: say so once, clearly, and retry at the slowest backoff
                     self._n.auth_failures += 1
-                    if self._n.auth_failures == 1:
+                    if self._n.auth_failures == 1 and self._refused == "login":
                         log.error("mqtt: broker %s:%d refused the login%s (%s): check mqtt.username "
                                   "and mqtt.password; retrying every %.0f s", cfg.host, cfg.port,
                                   f" of user {cfg.username!r}" if cfg.username else " (no user name)",
                                   reason, cfg.backoff_max_s)
+                    elif self._n.auth_failures == 1:
+                        log.error("mqtt: the TLS certificate of broker %s:%d is not trusted (%s): check "
+                                  "mqtt.ca_file; retrying every %.0f s", cfg.host, cfg.port, reason,
+                                  cfg.backoff_max_s)
                     attempt = 0
                     await asyncio.sleep(cfg.backoff_max_s)
                     continue
@@ -711,7 +725,7 @@ class MqttPublisher:
         )
         connected = False
         reason = "session ended"
-        self._auth_refused = False
+        self._refused = None
         self._client = client
         try:
             async with client:
@@ -726,7 +740,7 @@ class MqttPublisher:
                 reason = await self._pump(client)
         except (aiomqtt.MqttError, OSError) as exc:
             reason = _describe(exc)
-            self._auth_refused = not connected and _auth_refused(exc)
+            self._refused = None if connected else _refusal(exc)
         finally:
             self._client = None
             if connected:

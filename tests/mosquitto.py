@@ -59,8 +59,9 @@ class MosquittoBroker:
     """One broker process at a time on a fixed loopback port; restartable."""
 
     def __init__(self, workdir: Path, port: int | None = None, host: str = "127.0.0.1", *,
-                 users: dict[str, str] | None = None) -> None:
-        """``users``: name → password; the broker then refuses anonymous and wrong logins."""
+                 users: dict[str, str] | None = None, tls: tuple[Path, Path, Path] | None = None) -> None:
+        """``users``: name → password; the broker then refuses anonymous and wrong logins.
+        ``tls``: (CA, certificate, key) files: the listener speaks only TLS (``mqtts://``)."""
         self.binary = find_mosquitto()
         self.host = host
         self.port = port if port is not None else free_port(host)
@@ -80,6 +81,12 @@ class MosquittoBroker:
             # as root, mosquitto drops to its own user, which cannot read a private temp dir: stay
             auth = (f"allow_anonymous false\npassword_file {passwd}\n"
                     + ("user root\n" if os.geteuid() == 0 else ""))
+        if tls is not None:
+            ca, cert, key = tls
+            auth += f"cafile {ca}\ncertfile {cert}\nkeyfile {key}\nrequire_certificate false\n"
+            if os.geteuid() == 0 and "user root" not in auth:
+                auth += "user root\n"
+        self.tls = tls is not None
         self.config_path.write_text(
             f"listener {self.port} {self.host}\n"
             + auth +
@@ -92,7 +99,7 @@ class MosquittoBroker:
 
     @property
     def url(self) -> str:
-        return f"mqtt://{self.host}:{self.port}"
+        return f"{'mqtts' if self.tls else 'mqtt'}://{self.host}:{self.port}"
 
     @property
     def running(self) -> bool:
@@ -168,3 +175,27 @@ class MosquittoBroker:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.stop()
+
+
+def make_test_certificates(directory: Path, host: str = "127.0.0.1") -> tuple[Path, Path, Path]:
+    """A throw-away CA and a server certificate for ``host`` (openssl CLI): (ca, cert, key).
+    Skips the test when openssl is not installed."""
+    tool = shutil.which("openssl")
+    if tool is None:
+        pytest.skip("openssl not installed (needed to make test certificates)")
+    directory.mkdir(parents=True, exist_ok=True)
+    ca_key, ca, key, csr, cert = (directory / n for n in ("ca.key", "ca.pem", "server.key",
+                                                          "server.csr", "server.pem"))
+    ext = directory / "san.cnf"
+    ext.write_text(f"subjectAltName = IP:{host}\n")
+
+    def run(*args: str) -> None:
+        subprocess.run([tool, *args], check=True, capture_output=True, timeout=60)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(ca_key), "-out", str(ca),
+        "-days", "2", "-subj", "/CN=flightsvc test CA")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out", str(csr),
+        "-subj", f"/CN={host}")
+    run("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key), "-CAcreateserial",
+        "-out", str(cert), "-days", "2", "-extfile", str(ext))
+    return ca, cert, key

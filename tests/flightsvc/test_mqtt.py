@@ -18,7 +18,7 @@ from typing import Any
 import aiomqtt
 import numpy as np
 import pytest
-from mosquitto import MosquittoBroker
+from mosquitto import MosquittoBroker, make_test_certificates
 
 from flightsvc.mqtt import (
     MAX_COMMAND_BYTES,
@@ -494,3 +494,36 @@ def test_wrong_credentials_give_one_clear_error_not_a_retry_storm(
     assert all("s3cret-pw" not in r.getMessage() and "wrong-pw" not in r.getMessage()
                for r in caplog.records)  # passwords are never logged
     assert accepted.connects == 1 and accepted.auth_failures == 0
+
+
+# paho (under aiomqtt) leaves the socket of a failed TLS handshake to the garbage collector, which
+# closes it with a ResourceWarning: a library wart, not a leak of ours (one per attempt, 30 s apart)
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+def test_tls_with_a_login_and_an_untrusted_certificate(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    ca, cert, key = make_test_certificates(tmp_path / "certs")
+    other_ca, _, _ = make_test_certificates(tmp_path / "other")
+    with MosquittoBroker(tmp_path, users={"drone": "s3cret-pw"}, tls=(ca, cert, key)) as broker:
+        assert broker.url.startswith("mqtts://")
+
+        async def flight(ca_file: Path, wait_s: float) -> MqttStats:
+            cfg = parse_mqtt_url(broker.url, MqttConfig(username="drone", password="s3cret-pw",
+                                                        tls=True, ca_file=ca_file))
+            async with MqttPublisher(cfg) as pub:
+                if ca_file == ca:
+                    async with asyncio.timeout(wait_s):
+                        await pub.wait_connected()
+                    pub.publish_track(_result(box=BoxPx(64.0, 48.0, 32.0, 24.0)), W, H)
+                    await _until(lambda: pub.stats.published >= 1)
+                else:
+                    await asyncio.sleep(wait_s)
+                return pub.stats
+
+        with caplog.at_level(logging.DEBUG, logger="flightsvc.mqtt"):
+            trusted = asyncio.run(flight(ca, 5.0))
+            untrusted = asyncio.run(flight(other_ca, 2.5))
+    assert trusted.connects == 1 and trusted.published >= 1      # TLS + login: works
+    assert untrusted.connects == 0 and untrusted.connect_failures == 1 and untrusted.auth_failures == 1
+    errors = [r.getMessage() for r in caplog.records if "is not trusted" in r.getMessage()]
+    assert len(errors) == 1 and "mqtt.ca_file" in errors[0]

@@ -79,7 +79,7 @@ class LoopMetrics:
     """Image-centre error of the *true* target centre, as a fraction of the image width."""
 
     initial_offset: float          # |error| on the command frame
-    settling_s: float              # first time after which |error| <= band for good (NaN: never)
+    settling_s: float              # first time in the band after the last exit past SETTLE_EXIT x band
     settling_frames: int | None    # processed frames from the command to that time (None: never)
     overshoot: float               # largest error past the centre on the far side (fraction of width)
     within_band_after_3s: float    # fraction of frames with |error| <= band, from 3 s on
@@ -120,6 +120,10 @@ def _errors(records: list[FlightRecord], width: int, height: int) -> tuple[np.nd
     return mag, ex
 
 
+SETTLE_EXIT = 1.5
+"""A settled loop counts as unsettled again only past this multiple of the band."""
+
+
 def loop_metrics(records: list[FlightRecord], command_t_us: int, width: int, height: int,
                  band: float = 0.05) -> LoopMetrics:
     """Settling, overshoot and time-in-band from the command frame on (target lost = out of band)."""
@@ -129,10 +133,14 @@ def loop_metrics(records: list[FlightRecord], command_t_us: int, width: int, hei
     t = np.array([(r.t_us - command_t_us) / 1e6 for r in recs])
     mag, ex = _errors(recs, width, height)
     out = ~(mag <= band)  # NaN (out of view) counts as outside
+    # Settled: in the band, and never again outside SETTLE_EXIT x the band (hysteresis: a frame of
+    # tracker-box jitter just past the band edge does not un-settle a loop that holds the target).
+    exits = np.flatnonzero(~(mag <= SETTLE_EXIT * band))
+    first = int(exits[-1]) + 1 if exits.size else 0
+    inside = np.flatnonzero(~out[first:])
     settling, settling_frames = math.nan, None
-    if not out[-1]:
-        last_out = np.flatnonzero(out)
-        settling_frames = int(last_out[-1] + 1) if last_out.size else 0
+    if inside.size:
+        settling_frames = first + int(inside[0])
         settling = float(t[settling_frames])
     side = np.sign(ex[0]) if np.isfinite(ex[0]) else 0.0
     overshoot = float(np.nanmax(np.maximum(-side * ex, 0.0))) if side else math.nan
@@ -211,8 +219,10 @@ async def run_closed_loop(flavour: Flavour, *, seed: int = 7, duration_s: float 
             def ready() -> bool:
                 cam = gcs.cameras.get(CAMERA_IDS)
                 last = seen()
+                # an operator commands once the camera shows video; here: once the tracker is
+                # built and warmed up, so the first frames after the command are not stalled
                 return (last is not None and last.truth_box is not None
-                        and last.t_us >= COMMAND_TIME_S * 1e6
+                        and last.t_us >= COMMAND_TIME_S * 1e6 and app.perceiver.ready
                         and cam is not None and cam.discovered and app.gimbal.flavour is not None)
 
             await runner.wait_until(ready, timeout_s=COMMAND_TIME_S + 5.0)

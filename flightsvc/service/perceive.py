@@ -83,11 +83,22 @@ class Perceiver:
         if self._own_executor and isinstance(self._executor, ThreadPoolExecutor):
             self._executor.shutdown(wait=False, cancel_futures=True)
 
-    def warm_up(self, first: Observation) -> None:
-        """In the worker: build a tracker and run it on ``first`` (a box at the image centre) so
-        that libraries, weights and FFT plans are loaded, then keep a fresh one ready."""
-        self._submit(self._warm, first)
+    def preload(self) -> None:
+        """In the worker, at once: build a tracker (imports its libraries, loads its weights; a
+        second or more the first time), before the first frame is in."""
         self._spare = self._submit(self._build)
+
+    def warm_up(self, first: Observation) -> None:
+        """In the worker: run the preloaded tracker on ``first`` (a box at the image centre) so
+        that FFT plans and lazy initialisations are done; it is then the spare the first command
+        starts (``initialize`` restarts a tracker from scratch)."""
+        preloaded, self._spare = self._spare, None
+        self._spare = self._submit(self._warm, first, preloaded)
+
+    @property
+    def ready(self) -> bool:
+        """The tracker is built and warmed up: a command now starts without waiting for either."""
+        return (self._spare is not None and self._spare.done()) or self.tracker is not None
 
     # ------------------------------------------------------------------ commands
 
@@ -173,18 +184,19 @@ class Perceiver:
             torch.set_num_threads(self._threads)
         return tracker
 
-    def _warm(self, obs: Observation) -> None:
-        if obs.frame is None:
-            return
-        h, w = obs.frame.image.shape[:2]
-        box = BoxPx(w * 7 / 16, h * 7 / 16, w / 8, h / 8)
-        try:
-            tracker = self._build()
-            tracker.initialize(obs, box)
-            for _ in range(2):
-                tracker.update(obs)
-        except Exception:  # a warm-up failure is the first command's to report
-            log.warning("warming the tracker %r up failed", self.tracker_name, exc_info=True)
+    def _warm(self, obs: Observation, preloaded: Future[Tracker] | None = None) -> Tracker:
+        ok = preloaded is not None and preloaded.done() and preloaded.exception() is None
+        tracker = preloaded.result() if preloaded is not None and ok else self._build()
+        if obs.frame is not None:
+            h, w = obs.frame.image.shape[:2]
+            box = BoxPx(w * 7 / 16, h * 7 / 16, w / 8, h / 8)
+            try:
+                tracker.initialize(obs, box)
+                for _ in range(2):
+                    tracker.update(obs)
+            except Exception:  # the first command reports it; its own initialize starts afresh
+                log.warning("warming the tracker %r up failed", self.tracker_name, exc_info=True)
+        return tracker
 
     def _start(self, obs: Observation, box: BoxPx) -> Tracker:
         spare, self._spare = self._spare, None

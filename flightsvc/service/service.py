@@ -200,6 +200,9 @@ class FlightService(Lifecycle):
                                                         f"{exc.strerror or exc}") from None
                 self._metrics_port = server.port
                 stack.callback(setattr, self, "_metrics_port", None)
+            self.perceiver.start()
+            stack.callback(self.perceiver.close)
+            self.perceiver.preload()  # imports and weights while the source starts
             await stack.enter_async_context(self.source)
             stream = self.intake.stream()
             stack.push_async_callback(stream.aclose)
@@ -212,9 +215,7 @@ class FlightService(Lifecycle):
             model = camera_model_of(self.source, first.frame)
             self._act = Actuator(self.config, model, self.out, shadow=self._replay is not None
                                  and self._replay.origin is CommandOrigin.TLOG)
-            self.perceiver.start()
-            stack.callback(self.perceiver.close)
-            self.perceiver.warm_up(first)  # libraries, weights, FFT plans: not on the first command
+            self.perceiver.warm_up(first)  # FFT plans, lazy initialisation: not on the first command
             if self.link_config is not None:
                 self._link = await stack.enter_async_context(open_transport(self.link_config, self.codec))
                 self.out.link = self._link

@@ -23,7 +23,8 @@ class Tracker(Protocol):
     name: str
 
     def initialize(self, obs: Observation, box: BoxPx) -> None:
-        """Start tracking the target inside ``box`` in ``obs``."""
+        """Start tracking the target inside ``box`` in ``obs``, from scratch: nothing of an earlier
+        track survives (the service reuses a tracker it warmed up)."""
 
     def update(self, obs: Observation) -> TrackResult:
         """Advance to ``obs`` and report where the target is (or that it is not found)."""

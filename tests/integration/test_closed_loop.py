@@ -36,6 +36,11 @@ def test_loop_metrics_hand_computed() -> None:
     assert m.settling_frames == 2                  # the 3rd frame after the command
     assert m.overshoot == pytest.approx(0.02)      # crossed to the other side by 2 px
     assert m.within_band_after_3s == pytest.approx(1.0)
+    # one frame just past the band (5.5 %) later does not un-settle it; 8 % (past 1.5x) does
+    jitter = loop_metrics([*recs, _rec(7.0, 49.5 + 5.5)], 1_000_000, 100, 100)
+    assert jitter.settling_s == pytest.approx(3.0) and jitter.within_band_after_3s == pytest.approx(3 / 4)
+    kicked = loop_metrics([*recs, _rec(7.0, 49.5 + 8.0), _rec(8.0, 49.5)], 1_000_000, 100, 100)
+    assert kicked.settling_s == pytest.approx(7.0) and kicked.settling_frames == 6
     # losing the target (out of view) counts as outside the band and un-settles
     m2 = loop_metrics([*recs, _rec(7.0, None)], 1_000_000, 100, 100)
     assert math.isnan(m2.settling_s) and m2.settling_frames is None

@@ -121,18 +121,19 @@ def test_a_stop_while_the_tracker_starts_wins() -> None:
     assert asyncio.run(p.process(_obs(100)))[0] is None
 
 
-def test_warm_up_runs_a_tracker_and_keeps_a_fresh_one_for_the_first_command() -> None:
+def test_warm_up_runs_a_tracker_that_then_starts_the_first_command() -> None:
     p, built = _perceiver()
     p.warm_up(_obs(0, value=7))
-    assert len(built) == 2                     # one warmed up on the first frame, one spare
-    assert built[0].seen == [7, 7] and built[1].seen == []
+    assert len(built) == 1                     # one build, as without warm-up
+    assert built[0].seen == [7, 7]             # initialised and updated twice on the first frame
     p.command(BoxPx(10, 20, 8, 6))
     asyncio.run(p.process(_obs(100)))
-    assert p.tracker is built[1]               # the spare, never used before
-    assert len(built) == 3                     # and the next spare is on its way
+    assert p.tracker is built[0]               # the warmed-up tracker, started afresh on the command
+    assert p.tracker.box == BoxPx(10, 20, 8, 6)
+    assert len(built) == 2                     # and a fresh spare for the next command is on its way
     p.command(BoxPx(50, 20, 8, 6))
     asyncio.run(p.process(_obs(200)))
-    assert p.tracker is built[2]
+    assert p.tracker is built[1]
 
 
 def test_the_enhancer_sees_each_frame_before_the_tracker() -> None:

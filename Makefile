@@ -14,8 +14,9 @@ LOCK_ARGS := pyproject.toml build-requirements.in --extra test --extra lock \
 
 $(STAMP): $(LOCK) pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	# torch first and pinned: the CPU wheel on this machine's disk, never a multi-GB CUDA build
-	$(PY) -m pip install --quiet torch==2.13.0
+	# torch first, at the lock's pin (the CPU wheel on this machine's disk, never a multi-GB CUDA
+	# build); its dependencies and everything else then come from the lock too
+	$(PY) -m pip install --quiet --no-deps "$$(grep -E '^torch==' $(LOCK))"
 	$(PY) -m pip install --quiet -r $(LOCK)
 	# the project itself, without letting pip resolve anything beyond the lock
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .

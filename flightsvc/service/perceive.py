@@ -18,13 +18,13 @@ import asyncio
 import logging
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Protocol, TypeVar
 
 from flightsvc.recording import CommandKind, RecordedCommand
 from flightsvc.stats import ServiceStats
-from perception.tracking import PhaseTimed, Tracker
+from perception.tracking import Tracker
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
 __all__ = ["Enhancer", "Perceiver"]
@@ -80,7 +80,7 @@ class Perceiver:
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="perception")
 
     def close(self) -> None:
-        if self._own_executor and isinstance(self._executor, ThreadPoolExecutor):
+        if self._own_executor and self._executor is not None:  # a caller's executor is the caller's
             self._executor.shutdown(wait=False, cancel_futures=True)
 
     def preload(self) -> None:
@@ -212,8 +212,10 @@ class Perceiver:
             obs = self._enhancer(obs, self.last.box if self.last is not None else None)
         with self._stats.timed("track"):
             result = tracker.update(obs)
-        if isinstance(tracker, PhaseTimed) and "voxelise" in tracker.last_phase_ms:
-            self._stats.observe("voxelise", tracker.last_phase_ms["voxelise"])
+        # duck-typed (PhaseTimed): a runtime Protocol check on every frame costs more than this
+        phases: Mapping[str, float] | None = getattr(tracker, "last_phase_ms", None)
+        if phases is not None and "voxelise" in phases:
+            self._stats.observe("voxelise", phases["voxelise"])
         return result
 
     def _timed(self, fn: Callable[..., T], *args: object) -> T:

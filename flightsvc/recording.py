@@ -50,9 +50,10 @@ import numpy.typing as npt
 
 from flightsvc.drivers.tlog import encode_tlog_record
 from flightsvc.io.events import DsecH5Writer
-from flightsvc.io.sequence import CANONICAL_FORMAT, PNG_PARAMS, CameraInfo
+from flightsvc.io.sequence import CANONICAL_FORMAT, PNG_PARAMS
 from perception.events import EventPacket
 from perception.types import BoxPx, Frame, Modality, TrackResult, TrackState
+from pinhole import Intrinsics
 
 __all__ = [
     "RECORDER_FORMAT",
@@ -145,7 +146,7 @@ class Recorder:
 
     def __init__(self, directory: str | Path, *, width: int, height: int,
                  modality: Modality | str, fps: float, event_sensor: tuple[int, int] | None = None,
-                 name: str | None = None, camera: CameraInfo | None = None,
+                 name: str | None = None, camera: Intrinsics | None = None,
                  events_flush_interval_ms: float = 200.0, info: Mapping[str, Any] | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if width <= 0 or height <= 0:

@@ -19,7 +19,6 @@ from mav_bridge.camera import (
 )
 from mav_bridge.codec import Codec, CodecStats, SigningConfig, signing_timestamp
 from mav_bridge.geo import (
-    CameraIntrinsicsPx,
     GeoConfig,
     GeoFix,
     GeoStateCache,
@@ -55,7 +54,6 @@ from mav_bridge.transport import MavlinkTransport, open_transport
 __all__ = [
     "CameraComponent",
     "CameraConfig",
-    "CameraIntrinsicsPx",
     "CameraStats",
     "Codec",
     "CodecStats",

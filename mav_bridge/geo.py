@@ -56,9 +56,9 @@ from mav_bridge.messages import (
     as_gimbal_device_attitude_status,
     as_global_position_int,
 )
+from pinhole import Intrinsics
 
 __all__ = [
-    "CameraIntrinsicsPx",
     "GeoConfig",
     "GeoFix",
     "GeoStateCache",
@@ -84,47 +84,6 @@ def _finite(*values: float) -> bool:
 
 # ------------------------------------------------------------------------------------------------
 # inputs
-
-
-@dataclass(frozen=True, slots=True)
-class CameraIntrinsicsPx:
-    """Pinhole intrinsics in pixels (no distortion), principal point in OpenCV's pixel-centre convention."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
-        if not (_finite(self.fx, self.fy, self.cx, self.cy) and self.fx > 0 and self.fy > 0):
-            raise ValueError(f"focal lengths must be finite and positive, principal point finite: {self}")
-
-    @classmethod
-    def from_fov(cls, width: int, height: int, hfov_rad: float, vfov_rad: float | None = None,
-                 ) -> CameraIntrinsicsPx:
-        """Centred principal point; square pixels unless ``vfov_rad`` is given."""
-        if not 0.0 < hfov_rad < math.pi:
-            raise ValueError(f"hfov_rad must be in (0, pi), got {hfov_rad}")
-        fx = (width / 2.0) / math.tan(hfov_rad / 2.0)
-        if vfov_rad is None:
-            fy = fx
-        elif 0.0 < vfov_rad < math.pi:
-            fy = (height / 2.0) / math.tan(vfov_rad / 2.0)
-        else:
-            raise ValueError(f"vfov_rad must be in (0, pi), got {vfov_rad}")
-        return cls(fx, fy, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
-
-    @property
-    def hfov_rad(self) -> float:
-        return 2.0 * math.atan(self.width / (2.0 * self.fx))
-
-    @property
-    def vfov_rad(self) -> float:
-        return 2.0 * math.atan(self.height / (2.0 * self.fy))
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,7 +273,7 @@ def _fresh(t_us: int, now_us: int, max_age_us: int) -> bool:
 
 
 def geolocate(  # noqa: PLR0911 - one early exit per reason for "no fix"
-        pixel_u: float, pixel_v: float, intr: CameraIntrinsicsPx, vehicle: VehicleState | None,
+        pixel_u: float, pixel_v: float, intr: Intrinsics, vehicle: VehicleState | None,
               gimbal: GimbalState | None, terrain_alt_m: float, now_us: int,
               config: GeoConfig | None = None) -> GeoFix | None:
     """Target position for pixel ``(u, v)``, or ``None`` when it cannot be trusted.
@@ -336,8 +295,7 @@ def geolocate(  # noqa: PLR0911 - one early exit per reason for "no fix"
     if not height_m > 0.0:
         return None
 
-    x_n = (pixel_u - intr.cx) / intr.fx
-    y_n = (pixel_v - intr.cy) / intr.fy
+    x_n, y_n, _ = intr.ray(pixel_u, pixel_v)
     r_ned = rotation_ned_from_gimbal(vehicle.yaw_rad, gimbal)
     d = _apply(r_ned, (1.0, x_n, y_n))  # camera (x, y, 1) in gimbal FRD = (forward 1, right x, down y)
     norm = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)

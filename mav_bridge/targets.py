@@ -54,7 +54,7 @@ import math
 from dataclasses import dataclass
 
 from mav_bridge.camera import GeoStatusInput
-from mav_bridge.geo import CameraIntrinsicsPx, GimbalState, VehicleState, rotation_ned_from_gimbal
+from mav_bridge.geo import GimbalState, VehicleState, rotation_ned_from_gimbal
 from mav_bridge.messages import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
@@ -64,6 +64,7 @@ from mav_bridge.messages import (
     follow_target,
     landing_target,
 )
+from pinhole import Intrinsics
 
 __all__ = [
     "LandingAngles",
@@ -426,7 +427,7 @@ def _r_ned_from_body(roll: float, pitch: float, yaw: float) -> tuple[tuple[float
             (-sp, cp * sr, cp * cr))
 
 
-def landing_angles_from_pixel(pixel_u: float, pixel_v: float, intr: CameraIntrinsicsPx,
+def landing_angles_from_pixel(pixel_u: float, pixel_v: float, intr: Intrinsics,
                               vehicle: VehicleState, gimbal: GimbalState | None = None, *,
                               box_w_px: float = math.nan, box_h_px: float = math.nan,
                               now_us: int | None = None, max_age_us: int = 500_000,
@@ -447,8 +448,7 @@ def landing_angles_from_pixel(pixel_u: float, pixel_v: float, intr: CameraIntrin
     if now_us is not None and (abs(now_us - vehicle.t_us) > max_age_us
                                or (gimbal is not None and abs(now_us - gimbal.t_us) > max_age_us)):
         return None
-    x_n = (pixel_u - intr.cx) / intr.fx
-    y_n = (pixel_v - intr.cy) / intr.fy
+    x_n, y_n, _ = intr.ray(pixel_u, pixel_v)
     if gimbal is None:
         fwd, right, down = -y_n, x_n, 1.0
     else:

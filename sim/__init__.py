@@ -5,14 +5,13 @@ Importing this package renders nothing and draws no random numbers.
 """
 
 from sim.camera import (
-    CameraModel,
     GimbalAttitude,
     GimbalProgram,
-    Intrinsics,
+    PosedCamera,
     VehiclePose,
     Vibration,
-    camera_model,
     euler_zyx_to_matrix,
+    posed_camera,
     rotation_ned_from_cam,
 )
 from sim.illumination import (
@@ -58,7 +57,6 @@ from sim.world import (
 __all__ = [
     "MID_GREY",
     "SUITES",
-    "CameraModel",
     "Capture",
     "EgoMotionKind",
     "EgoMotionSpec",
@@ -70,9 +68,9 @@ __all__ = [
     "Illumination",
     "IlluminationProgram",
     "IlluminationSpec",
-    "Intrinsics",
     "OccluderKind",
     "Placed",
+    "PosedCamera",
     "RenderedView",
     "Scene",
     "SceneSpec",
@@ -88,7 +86,6 @@ __all__ = [
     "VehiclePose",
     "Vibration",
     "VibrationSpec",
-    "camera_model",
     "contrast_factor",
     "euler_zyx_to_matrix",
     "luminance_gain",
@@ -98,6 +95,7 @@ __all__ = [
     "make_trajectory",
     "next_exposure_factor",
     "nominal_speed_m_s",
+    "posed_camera",
     "render_sequence",
     "rotation_ned_from_cam",
     "spec_rng",

@@ -28,15 +28,16 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pinhole import Intrinsics
+
 __all__ = [
-    "CameraModel",
     "GimbalAttitude",
     "GimbalProgram",
-    "Intrinsics",
+    "PosedCamera",
     "VehiclePose",
     "Vibration",
-    "camera_model",
     "euler_zyx_to_matrix",
+    "posed_camera",
     "rotation_ned_from_cam",
 ]
 
@@ -68,47 +69,6 @@ def euler_zyx_to_matrix(yaw_rad: float, pitch_rad: float, roll_rad: float) -> Fl
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     out: FloatArray = rz @ ry @ rx
     return out
-
-
-@dataclass(frozen=True, slots=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels (no distortion)."""
-
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-    width_px: int
-    height_px: int
-
-    def __post_init__(self) -> None:
-        if self.width_px <= 0 or self.height_px <= 0:
-            raise ValueError(f"image size must be positive, got {self.width_px}x{self.height_px}")
-        if not (self.fx_px > 0 and self.fy_px > 0):
-            raise ValueError("focal lengths must be positive")
-
-    @classmethod
-    def from_hfov(cls, width_px: int, height_px: int, hfov_rad: float) -> Intrinsics:
-        """Square pixels, centred principal point, horizontal field of view ``hfov_rad``."""
-        if not 0.0 < hfov_rad < math.pi:
-            raise ValueError(f"hfov_rad must be in (0, pi), got {hfov_rad}")
-        f = (width_px / 2.0) / math.tan(hfov_rad / 2.0)
-        return cls(f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0, width_px, height_px)
-
-    @property
-    def matrix(self) -> FloatArray:
-        """The 3x3 camera matrix ``K``."""
-        return np.array(
-            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]],
-        )
-
-    @property
-    def hfov_rad(self) -> float:
-        return 2.0 * math.atan(self.width_px / (2.0 * self.fx_px))
-
-    @property
-    def vfov_rad(self) -> float:
-        return 2.0 * math.atan(self.height_px / (2.0 * self.fy_px))
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,7 +114,7 @@ def rotation_ned_from_cam(
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class CameraModel:
+class PosedCamera:
     """A posed pinhole camera: intrinsics, ``R_ned_from_cam`` and the optical centre (NED, m)."""
 
     intrinsics: Intrinsics
@@ -181,8 +141,8 @@ class CameraModel:
         ok = z > 1e-9
         zs = np.where(ok, z, 1.0)
         k = self.intrinsics
-        u = k.fx_px * cam[..., 0] / zs + k.cx_px
-        v = k.fy_px * cam[..., 1] / zs + k.cy_px
+        u = k.fx * cam[..., 0] / zs + k.cx
+        v = k.fy * cam[..., 1] / zs + k.cy
         out = np.stack([u, v], axis=-1)
         out[~ok] = np.nan
         return out
@@ -193,7 +153,7 @@ class CameraModel:
         v = np.asarray(v_px, dtype=np.float64)
         k = self.intrinsics
         d_cam = np.stack(
-            [(u - k.cx_px) / k.fx_px, (v - k.cy_px) / k.fy_px, np.ones(np.broadcast(u, v).shape)],
+            [(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(np.broadcast(u, v).shape)],
             axis=-1,
         )
         d = d_cam @ self.rotation_ned_from_cam.T
@@ -231,15 +191,15 @@ class CameraModel:
         return np.asarray(np.linalg.inv(self.ground_homography()), dtype=np.float64)
 
 
-def camera_model(
+def posed_camera(
     intrinsics: Intrinsics, vehicle: VehiclePose, gimbal: GimbalAttitude,
     jitter_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
     camera_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-) -> CameraModel:
+) -> PosedCamera:
     """Pose the camera: optical centre at the vehicle position plus a body-frame lever arm."""
     r_body = euler_zyx_to_matrix(vehicle.yaw_rad, vehicle.pitch_rad, vehicle.roll_rad)
     centre = vehicle.position_ned_m + r_body @ np.asarray(camera_offset_body_m, dtype=np.float64)
-    return CameraModel(intrinsics, rotation_ned_from_cam(vehicle, gimbal, jitter_rad), centre)
+    return PosedCamera(intrinsics, rotation_ned_from_cam(vehicle, gimbal, jitter_rad), centre)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -34,7 +34,8 @@ import numpy as np
 import numpy.typing as npt
 
 from perception.types import BoxPx, Modality
-from sim.camera import CameraModel, GimbalAttitude, Intrinsics, VehiclePose, Vibration, camera_model
+from pinhole import Intrinsics
+from sim.camera import GimbalAttitude, PosedCamera, VehiclePose, Vibration, posed_camera
 from sim.illumination import Illumination, IlluminationSpec
 from sim.world import (
     GroundTexture,
@@ -196,7 +197,7 @@ class RenderedView:
     t_us: int
     radiance: F32
     luminance: F32
-    camera: CameraModel
+    camera: PosedCamera
     truth: TargetVisibility
 
 
@@ -238,7 +239,7 @@ class Scene:
 
     def __init__(self, spec: SceneSpec) -> None:
         self.spec = spec
-        self.intrinsics = Intrinsics.from_hfov(spec.width_px, spec.height_px, spec.hfov_rad)
+        self.intrinsics = Intrinsics.from_fov(spec.width_px, spec.height_px, spec.hfov_rad)
         self.ground: GroundTexture = make_ground(spec_rng(spec, "ground"))
         self.target_sprite, default_height = make_target(spec.target, spec_rng(spec, "target"))
         traj = spec.trajectory
@@ -307,9 +308,9 @@ class Scene:
             yaw += 2.0 * (self.intrinsics.hfov_rad / 2.0) * math.sin(math.pi * s) ** 2
         return GimbalAttitude(pitch, yaw, 0.0)
 
-    def camera_at(self, t_us: int, gimbal: GimbalAttitude | None = None) -> CameraModel:
+    def camera_at(self, t_us: int, gimbal: GimbalAttitude | None = None) -> PosedCamera:
         g = self.gimbal_at(t_us) if gimbal is None else gimbal
-        return camera_model(self.intrinsics, self.vehicle_pose_at(t_us), g,
+        return posed_camera(self.intrinsics, self.vehicle_pose_at(t_us), g,
                             self.vibration.at(t_us * 1e-6))
 
     def target_placed_at(self, t_us: int) -> Placed:
@@ -353,13 +354,13 @@ class Scene:
 
     # ---------------------------------------------------------------- rendering
 
-    def _ground(self, cam: CameraModel, channel: str) -> F32:
+    def _ground(self, cam: PosedCamera, channel: str) -> F32:
         spec = self.spec
         w, h = spec.width_px, spec.height_px
         g = self.ground
         h_pix_from_ground = cam.ground_homography()
         h0 = h_pix_from_ground @ g.ground_from_texel(0)
-        centre = np.linalg.inv(h0) @ np.array([self.intrinsics.cx_px, self.intrinsics.cy_px, 1.0])
+        centre = np.linalg.inv(h0) @ np.array([self.intrinsics.cx, self.intrinsics.cy, 1.0])
         ratio = _texels_per_px(h0, centre[0] / centre[2], centre[1] / centre[2])
         levels = {"bgr": g.bgr_levels, "gray": g.gray_levels, "thermal": g.thermal_levels}[channel]
         lv = int(min(max(math.floor(math.log2(max(ratio, 1e-9)) + 0.5), 0), len(levels) - 1))
@@ -384,7 +385,7 @@ class Scene:
         return layer, sprite.alpha
 
     def _composite(
-        self, img: F32, cam: CameraModel, channel: str, t_us: int,
+        self, img: F32, cam: PosedCamera, channel: str, t_us: int,
     ) -> TargetVisibility:
         """Draw target and occluders over ``img`` (in place) and compute the GT visibility."""
         spec = self.spec
@@ -436,7 +437,7 @@ class Scene:
         return self._visibility(cam, target, t_alpha, vis)
 
     def _visibility(
-        self, cam: CameraModel, target: Placed, t_alpha: tuple[int, int, F32] | None,
+        self, cam: PosedCamera, target: Placed, t_alpha: tuple[int, int, F32] | None,
         vis: F32 | None,
     ) -> TargetVisibility:
         spec = self.spec
@@ -467,7 +468,7 @@ class Scene:
 
     def _render_channel(
         self, t_us: int, gimbal: GimbalAttitude | None, channel: str,
-    ) -> tuple[F32, CameraModel, TargetVisibility]:
+    ) -> tuple[F32, PosedCamera, TargetVisibility]:
         cam = self.camera_at(t_us, gimbal)
         img = self._ground(cam, channel)
         truth = self._composite(img, cam, channel, t_us)

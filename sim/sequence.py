@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from perception.events import EVENT_DTYPE, EventPacket
 from perception.types import Modality
+from pinhole import Intrinsics
 from sim.scene import Scene, SceneSpec, spec_rng
 from sim.sensor import FrameSensor, SensorConfig, next_exposure_factor
 
@@ -38,7 +39,7 @@ InfoValue = str | float | int
 class SimSequence:
     """A rendered sequence. Boxes are ``x, y, w, h`` pixels (NaN rows when the target is absent).
 
-    ``camera`` is ``(fx, fy, cx, cy)`` in pixels; ``target_ned`` local NED metres; ``info``
+    ``camera`` is the pinhole it was rendered with; ``target_ned`` local NED metres; ``info``
     describes how it was made (program, seed, split, ...).
     """
 
@@ -48,7 +49,7 @@ class SimSequence:
     fps: float
     width: int
     height: int
-    camera: tuple[float, float, float, float]
+    camera: Intrinsics
     timestamps_us: npt.NDArray[np.int64]
     frames: npt.NDArray[np.uint8]
     events: EventPacket
@@ -152,7 +153,7 @@ def render_sequence(
         a.setflags(write=False)
     return SimSequence(
         name=spec.name, spec=spec, modality=spec.modality, fps=spec.fps, width=w, height=h,
-        camera=(k_i.fx_px, k_i.fy_px, k_i.cx_px, k_i.cy_px), timestamps_us=ts, frames=frames,
+        camera=k_i, timestamps_us=ts, frames=frames,
         events=packet, boxes=boxes, visible=visible, target_ned=target_ned,
         info=_info(spec, cfg, len(packet)),
     )

@@ -46,9 +46,10 @@ from typing import Protocol, Self, runtime_checkable
 import numpy as np
 
 from flightsvc.errors import FlightsvcError
-from mav_bridge.geo import CameraIntrinsicsPx, GimbalState
+from mav_bridge.geo import GimbalState
 from perception.events import EVENT_DTYPE, EventPacket, slice_by_time
 from perception.types import BoxPx, Frame, Modality, Observation
+from pinhole import Intrinsics
 
 __all__ = [
     "DEFAULT_HFOV_DEG",
@@ -167,7 +168,7 @@ class CameraModel:
     """The camera behind a frame source: pinhole intrinsics (px, size included), nominal frame
     rate and modality. Geolocation, gimbal control and recordings use it."""
 
-    intrinsics: CameraIntrinsicsPx
+    intrinsics: Intrinsics
     fps: float
     modality: Modality
 
@@ -179,7 +180,7 @@ class CameraModel:
     def from_hfov(cls, width_px: int, height_px: int, hfov_deg: float, fps: float,
                   modality: Modality) -> CameraModel:
         """Square pixels, centred principal point, horizontal field of view ``hfov_deg``."""
-        return cls(CameraIntrinsicsPx.from_fov(width_px, height_px, math.radians(hfov_deg)),
+        return cls(Intrinsics.from_fov(width_px, height_px, math.radians(hfov_deg)),
                    fps, modality)
 
     @property

@@ -49,7 +49,6 @@ from flightsvc.drivers.base import (
 from flightsvc.drivers.tlog import TlogRecord, read_tlog
 from flightsvc.errors import SequenceFormatError
 from flightsvc.io.sequence import Sequence, open_sequence
-from mav_bridge.geo import CameraIntrinsicsPx
 from perception.events import EventPacket, slice_by_time
 from perception.types import BoxPx, Frame
 
@@ -124,8 +123,7 @@ class ReplaySource(QueuedSource):
         cam = seq.camera
         fps = seq.fps if math.isfinite(seq.fps) and seq.fps > 0 else 30.0
         if cam is not None and self._hfov_deg is None:
-            return CameraModel(CameraIntrinsicsPx(cam.fx, cam.fy, cam.cx, cam.cy, seq.width,
-                                                  seq.height), fps, seq.modality)
+            return CameraModel(cam, fps, seq.modality)
         hfov = self._hfov_deg if self._hfov_deg is not None else DEFAULT_HFOV_DEG
         return CameraModel.from_hfov(seq.width, seq.height, hfov, fps, seq.modality)
 

@@ -40,11 +40,11 @@ import numpy.typing as npt
 from flightsvc.errors import SequenceFormatError
 from perception.events import EventPacket, slice_by_time
 from perception.types import Frame, Modality, Observation
+from pinhole import Intrinsics
 
 __all__ = [
     "CANONICAL_FORMAT",
     "PNG_PARAMS",
-    "CameraInfo",
     "Sequence",
     "discover_sequences",
     "open_sequence",
@@ -70,16 +70,6 @@ EVENT_SUFFIXES = (".h5", ".hdf5", ".aedat4", ".raw", ".npz")
 FloatArray = npt.NDArray[np.float64]
 
 
-@dataclass(frozen=True, slots=True)
-class CameraInfo:
-    """Pinhole intrinsics in pixels."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-
 @dataclass(frozen=True, slots=True, eq=False)
 class Sequence:
     """A sequence on disk: metadata and ground truth in memory, frames and events read lazily."""
@@ -98,7 +88,7 @@ class Sequence:
     video_file: Path | None = None
     events_file: Path | None = None
     event_sensor: tuple[int, int] | None = None
-    camera: CameraInfo | None = None
+    camera: Intrinsics | None = None
     info: dict[str, Any] = field(default_factory=dict)
     target_ned: FloatArray | None = None
 
@@ -324,9 +314,17 @@ def _read_canonical(path: Path) -> Sequence:
         frame_files=frame_files, video_file=None if frame_files else video,
         events_file=events_file,
         event_sensor=(int(sensor["width"]), int(sensor["height"])) if sensor else None,
-        camera=CameraInfo(**{k: float(cam[k]) for k in ("fx", "fy", "cx", "cy")}) if cam else None,
+        camera=_intrinsics(meta_path, cam, width, height) if cam else None,
         info=dict(meta.get("info", {})), target_ned=target_ned,
     )
+
+
+def _intrinsics(meta_path: Path, cam: Any, width: int, height: int) -> Intrinsics:
+    try:
+        return Intrinsics(float(cam["fx"]), float(cam["fy"]), float(cam["cx"]), float(cam["cy"]),
+                          width, height)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SequenceFormatError(meta_path, f"bad camera {cam!r}: {exc}") from exc
 
 
 def _frames_sequence(
@@ -497,7 +495,7 @@ def write_sequence(
     groundtruth: FloatArray | None = None,
     visible: npt.NDArray[np.bool_] | None = None,
     events: EventPacket | None = None,
-    camera: CameraInfo | None = None,
+    camera: Intrinsics | None = None,
     target_ned: FloatArray | None = None,
     info: dict[str, Any] | None = None,
 ) -> Path:

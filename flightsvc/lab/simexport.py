@@ -10,7 +10,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from flightsvc.io.sequence import CameraInfo, write_sequence
+from flightsvc.io.sequence import write_sequence
 
 __all__ = ["ExportStat", "RecordStat", "export_sequence", "export_suite", "record_synthetic_flight"]
 
@@ -32,7 +32,7 @@ def export_sequence(spec: object, out_dir: Path) -> ExportStat:
     write_sequence(
         out_dir / seq.name, name=seq.name, frames=seq.frames, timestamps_us=seq.timestamps_us,
         modality=seq.modality, fps=seq.fps, groundtruth=seq.boxes, visible=seq.visible,
-        events=seq.events, camera=CameraInfo(*(float(v) for v in seq.camera)),
+        events=seq.events, camera=seq.camera,
         target_ned=seq.target_ned, info=dict(seq.info),
     )
     return ExportStat(seq.name, len(seq.timestamps_us), len(seq.events), time.perf_counter() - t0)

@@ -40,11 +40,11 @@ import numpy.typing as npt
 
 from flightsvc.drivers import CameraModel, Driver, QueuedSource, Role, SourceStats
 from flightsvc.lab.synthetic import SyntheticCamera, SyntheticShot, gimbal_attitude_from_state
-from mav_bridge.geo import CameraIntrinsicsPx, GimbalState
+from mav_bridge.geo import GimbalState
 from perception.events import EventPacket
 from perception.types import BoxPx, Frame
+from pinhole import Intrinsics
 from sim import GimbalAttitude, SceneSpec, spec_rng
-from sim.camera import Intrinsics
 
 __all__ = ["DRIVER", "FrameTruth", "SyntheticSource"]
 
@@ -140,9 +140,8 @@ class SyntheticSource(QueuedSource):
     def camera_model(self, first: Frame | None = None) -> CameraModel:  # noqa: ARG002 - protocol
         """The scene camera's intrinsics, rate and modality (``first`` is not needed)."""
         spec = self.spec
-        k = Intrinsics.from_hfov(spec.width_px, spec.height_px, spec.hfov_rad)
-        return CameraModel(CameraIntrinsicsPx(k.fx_px, k.fy_px, k.cx_px, k.cy_px, spec.width_px,
-                                              spec.height_px), spec.fps, spec.modality)
+        return CameraModel(Intrinsics.from_fov(spec.width_px, spec.height_px, spec.hfov_rad),
+                           spec.fps, spec.modality)
 
     def truth(self, t_us: int) -> FrameTruth | None:
         """The scene's truth of the frame at ``t_us`` (the last 36,000 frames; ``None``: unknown)."""

@@ -50,13 +50,12 @@ class RecorderThread:
                  info: Mapping[str, object], *, queue_size: int = 2000,
                  on_frame_written: Callable[[float], None] | None = None) -> None:
         """``on_frame_written(ms)``: called in the recorder thread with each frame's write time."""
-        from flightsvc.io.sequence import CameraInfo
         from flightsvc.recording import Recorder
 
         k = model.intrinsics
         self._rec = Recorder(directory, width=k.width, height=k.height, modality=model.modality,
                              fps=model.fps, event_sensor=event_sensor,
-                             camera=CameraInfo(k.fx, k.fy, k.cx, k.cy), info=info)
+                             camera=k, info=info)
         self._rec.open()
         self._q: queue.Queue[FrameItem | MavItem | None] = queue.Queue(queue_size)
         self.dropped = 0

@@ -29,7 +29,6 @@ from flightsvc.stats import MetricsEndpoint, ServiceStats, serve_prometheus
 from flightsvc.trackers import make_tracker
 from mav_bridge import (
     CameraComponent,
-    CameraIntrinsicsPx,
     Codec,
     GeoStatusInput,
     GimbalController,
@@ -46,6 +45,7 @@ from mav_bridge.messages import MavMessage, MsgId, as_heartbeat
 from perception.boxes import norm_to_px
 from perception.tracking import Tracker
 from perception.types import BoxPx, Observation, TrackState
+from pinhole import Intrinsics
 
 if TYPE_CHECKING:
     from flightsvc.mqtt import MqttConfig, MqttPublisher, MqttStats
@@ -145,7 +145,7 @@ class FlightService(Lifecycle):
         return self.act.model
 
     @property
-    def intrinsics(self) -> CameraIntrinsicsPx:
+    def intrinsics(self) -> Intrinsics:
         return self.act.model.intrinsics
 
     @property

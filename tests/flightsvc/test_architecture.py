@@ -14,7 +14,7 @@ import pytest
 import flightsvc
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("flightsvc", "perception", "mav_bridge", "sim")
+PACKAGES = ("flightsvc", "perception", "mav_bridge", "sim", "pinhole")
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 
@@ -52,6 +52,7 @@ def test_the_contracts_hold() -> None:
     ("perception/bad.py", "import flightsvc.errors\n", "perception and mav_bridge import nothing"),
     ("sim/bad.py", "import perception.tracking\n", "sim imports only perception's data types"),
     ("flightsvc/io/bad.py", "from perception.events import _voxel\n", "private modules"),
+    ("pinhole/bad.py", "import perception.types\n", "pinhole (the one camera intrinsics type"),
 ])
 def test_a_violation_breaks_its_contract(tmp_path: Path, module: str, source: str, contract: str) -> None:
     for pkg in PACKAGES:

@@ -9,7 +9,6 @@ import pytest
 
 from flightsvc.errors import SequenceFormatError
 from flightsvc.io.sequence import (
-    CameraInfo,
     discover_sequences,
     open_sequence,
     read_boxes,
@@ -17,6 +16,7 @@ from flightsvc.io.sequence import (
 )
 from perception.events import EventPacket, make_events
 from perception.types import Modality
+from pinhole import Intrinsics
 
 
 def _frames(n: int, h: int = 24, w: int = 32, color: bool = True) -> list[np.ndarray]:
@@ -33,12 +33,12 @@ def test_canonical_round_trip(tmp_path: Path) -> None:
     ned = np.arange(12, dtype=float).reshape(4, 3)
     out = write_sequence(
         tmp_path / "s", name="s", frames=frames, timestamps_us=ts, modality=Modality.RGB,
-        fps=30.0, groundtruth=gt, visible=visible, camera=CameraInfo(30, 30, 16, 12),
+        fps=30.0, groundtruth=gt, visible=visible, camera=Intrinsics(30, 30, 16, 12, 32, 24),
         target_ned=ned, info={"program": "linear", "seed": 3},
     )
     seq = open_sequence(out)
     assert (seq.layout, seq.name, len(seq), seq.width, seq.height) == ("canonical", "s", 4, 32, 24)
-    assert seq.camera == CameraInfo(30, 30, 16, 12)
+    assert seq.camera == Intrinsics(30, 30, 16, 12, 32, 24)
     assert seq.info == {"program": "linear", "seed": 3}
     np.testing.assert_array_equal(seq.timestamps_us, ts)
     np.testing.assert_array_equal(seq.groundtruth, gt)  # NaN rows compare equal here

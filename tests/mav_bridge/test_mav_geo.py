@@ -20,7 +20,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mav_bridge import (
     CameraComponent,
     CameraConfig,
-    CameraIntrinsicsPx,
     Codec,
     GeoConfig,
     GeoStateCache,
@@ -30,7 +29,8 @@ from mav_bridge import (
     geolocate,
 )
 from mav_bridge.geo import ned_offset_to_latlon
-from sim.camera import GimbalAttitude, Intrinsics, VehiclePose, camera_model
+from pinhole import Intrinsics
+from sim.camera import GimbalAttitude, VehiclePose, posed_camera
 
 HOME = (47.397742, 8.545594, 488.0)   # lat, lon, alt AMSL; the sim ground z = 0 is at this altitude
 A, F = 6378137.0, 1 / 298.257223563
@@ -121,8 +121,8 @@ class Vehicle:
 
 
 NAN = math.nan
-SIM_INTR = Intrinsics.from_hfov(640, 480, math.radians(60.0))
-INTR = CameraIntrinsicsPx(SIM_INTR.fx_px, SIM_INTR.fy_px, SIM_INTR.cx_px, SIM_INTR.cy_px, 640, 480)
+SIM_INTR = Intrinsics.from_fov(640, 480, math.radians(60.0))
+INTR = Intrinsics(SIM_INTR.fx, SIM_INTR.fy, SIM_INTR.cx, SIM_INTR.cy, 640, 480)
 
 
 def _scenario(rng: np.random.Generator) -> tuple[VehiclePose, GimbalAttitude]:
@@ -143,7 +143,7 @@ def _trials(n: int, seed: int, *, noise: bool) -> tuple[np.ndarray, np.ndarray]:
     errors, accs = [], []
     while len(errors) < n:
         pose, gimbal = _scenario(rng)
-        cam = camera_model(SIM_INTR, pose, gimbal)
+        cam = posed_camera(SIM_INTR, pose, gimbal)
         u0, v0 = rng.uniform(5, 635), rng.uniform(5, 475)
         target = cam.intersect_plane(u0, v0, 0.0)
         if not np.all(np.isfinite(target)):

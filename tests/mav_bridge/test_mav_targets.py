@@ -18,7 +18,6 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mav_bridge import (
-    CameraIntrinsicsPx,
     Codec,
     GeoStatusInput,
     GimbalState,
@@ -30,6 +29,7 @@ from mav_bridge import (
     landing_angles_from_pixel,
     landing_flavour_from_autopilot,
 )
+from pinhole import Intrinsics
 
 OWN = (1, 100)          # our (= the autopilot's) sysid, the camera compid
 FOLLOW = (42, 191)      # the second sysid (FOLL_SYSID) and its compid
@@ -309,7 +309,7 @@ def test_both_outputs_together_from_their_own_ids() -> None:
 
 
 # ---------------------------------------------------------------------------------------- angle helpers
-INTR = CameraIntrinsicsPx.from_fov(640, 480, math.radians(70.0))
+INTR = Intrinsics.from_fov(640, 480, math.radians(70.0))
 
 
 def _vehicle(roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0) -> VehicleState:

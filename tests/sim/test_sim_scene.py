@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from perception.types import Modality
+from pinhole import Intrinsics
 from sim import (
     MID_GREY,
     FrameSensor,
@@ -15,31 +16,30 @@ from sim import (
     Illumination,
     IlluminationProgram,
     IlluminationSpec,
-    Intrinsics,
     Scene,
     SceneSpec,
     SensorConfig,
     TargetKind,
     VehiclePose,
     VibrationSpec,
-    camera_model,
     next_exposure_factor,
+    posed_camera,
 )
 
 # ------------------------------------------------------------------------------- camera
 
-INTR = Intrinsics.from_hfov(320, 240, math.radians(60.0))
+INTR = Intrinsics.from_fov(320, 240, math.radians(60.0))
 VEHICLE = VehiclePose(-30.0, 5.0, -40.0, yaw_rad=0.3, pitch_rad=0.05, roll_rad=-0.02)
 GIMBAL = GimbalAttitude(pitch_rad=-math.radians(50.0), yaw_rad=-0.2)
 
 
 def test_intrinsics_from_hfov() -> None:
     assert INTR.hfov_rad == pytest.approx(math.radians(60.0))
-    assert (INTR.cx_px, INTR.cy_px) == (159.5, 119.5)
+    assert (INTR.cx, INTR.cy) == (159.5, 119.5)
 
 
 def test_project_then_ray_hits_same_ground_point() -> None:
-    cam = camera_model(INTR, VEHICLE, GIMBAL)
+    cam = posed_camera(INTR, VEHICLE, GIMBAL)
     rng = np.random.default_rng(0)
     uv = rng.uniform([0, 0], [319, 239], size=(50, 2))
     ground = cam.intersect_plane(uv[:, 0], uv[:, 1])
@@ -57,7 +57,7 @@ def test_project_then_ray_hits_same_ground_point() -> None:
 
 
 def test_ground_homography_matches_project() -> None:
-    cam = camera_model(INTR, VEHICLE, GIMBAL)
+    cam = posed_camera(INTR, VEHICLE, GIMBAL)
     rng = np.random.default_rng(1)
     centre = cam.intersect_plane(160.0, 120.0)
     ne = centre[:2] + rng.uniform(-10, 10, size=(30, 2))
@@ -71,31 +71,31 @@ def test_ground_homography_matches_project() -> None:
 
 
 def test_gimbal_pitch_down_moves_ground_point_up_in_image() -> None:
-    cam0 = camera_model(INTR, VEHICLE, GIMBAL)
+    cam0 = posed_camera(INTR, VEHICLE, GIMBAL)
     p = cam0.intersect_plane(160.0, 120.0)
     steeper = GimbalAttitude(GIMBAL.pitch_rad - 0.05, GIMBAL.yaw_rad)
-    uv1 = camera_model(INTR, VEHICLE, steeper).project(p)
+    uv1 = posed_camera(INTR, VEHICLE, steeper).project(p)
     assert uv1[1] < 120.0 - 5.0  # looking further down: the point moves up (smaller v)
     assert abs(uv1[0] - 160.0) < 2.0
     right = GimbalAttitude(GIMBAL.pitch_rad, GIMBAL.yaw_rad + 0.05)
-    uv2 = camera_model(INTR, VEHICLE, right).project(p)
+    uv2 = posed_camera(INTR, VEHICLE, right).project(p)
     assert uv2[0] < 160.0 - 5.0  # panning right: the point moves left
 
 
 def test_nadir_camera_axes() -> None:
-    cam = camera_model(INTR, VehiclePose(0, 0, -10.0), GimbalAttitude(-math.pi / 2))
+    cam = posed_camera(INTR, VehiclePose(0, 0, -10.0), GimbalAttitude(-math.pi / 2))
     np.testing.assert_allclose(cam.optical_axis_ned, [0, 0, 1], atol=1e-12)
     # north (ahead of the vehicle) is at the top of the image for a nadir view, east right
     uv = cam.project(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
-    assert uv[0, 1] < INTR.cy_px
-    assert uv[1, 0] > INTR.cx_px
+    assert uv[0, 1] < INTR.cy
+    assert uv[1, 0] > INTR.cx
     assert np.all(np.isnan(cam.project(np.array([0.0, 0.0, -20.0]))))  # behind
 
 
 def test_earth_frame_yaw_ignores_vehicle_heading() -> None:
-    a = camera_model(INTR, VehiclePose(0, 0, -10, yaw_rad=1.0),
+    a = posed_camera(INTR, VehiclePose(0, 0, -10, yaw_rad=1.0),
                      GimbalAttitude(-0.5, 0.2, yaw_in_earth_frame=True))
-    b = camera_model(INTR, VehiclePose(0, 0, -10, yaw_rad=-2.0),
+    b = posed_camera(INTR, VehiclePose(0, 0, -10, yaw_rad=-2.0),
                      GimbalAttitude(-0.5, 0.2, yaw_in_earth_frame=True))
     np.testing.assert_allclose(a.rotation_ned_from_cam, b.rotation_ned_from_cam)
 

@@ -33,7 +33,7 @@ def test_smoke_suite_shapes_and_timestamps(smoke: list[SimSequence]) -> None:
         assert seq.events.t0_us == seq.timestamps_us[0]
         assert seq.events.t1_us == seq.timestamps_us[-1] + int(np.ceil(period))
         assert seq.info["split"] == "eval" and seq.info["seed"] == seq.spec.seed
-        assert len(seq.camera) == 4
+        assert (seq.camera.width, seq.camera.height) == (seq.width, seq.height)
 
 
 def test_events_exist_sorted_and_inside_window(smoke: list[SimSequence]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -19,6 +20,23 @@ from perception.types import BoxPx, Observation, TrackResult
 __all__ = ["FrameItem", "MavItem", "RecorderThread", "open_recorder"]
 
 log = logging.getLogger("flightsvc.service")
+
+RECORDER_NICENESS = 10
+"""How much lower than the service the recorder thread runs (Linux thread niceness). Recording is
+not latency-bound (a queue of 2000 items absorbs bursts), but its PNG encoding takes ~40 % of a
+core at 640x480 @ 30 fps; on a 2-core companion computer it preempted the tracker and set the
+frame->status tail."""
+
+
+def lower_thread_priority(niceness: int) -> bool:
+    """Raise this thread's niceness by ``niceness`` (Linux: a thread is a task of its own; needs no
+    privileges). ``False`` where the platform cannot do it; the thread then runs as it is."""
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
+    except (AttributeError, OSError):
+        return False
+    return True
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -104,6 +122,7 @@ class RecorderThread:
             self._on_frame_written((time.perf_counter() - t0) * 1e3)
 
     def _run(self) -> None:
+        lower_thread_priority(RECORDER_NICENESS)
         while (item := self._q.get()) is not None:
             try:
                 self._write(item)

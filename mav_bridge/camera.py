@@ -27,19 +27,42 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
   :meth:`poll` (token bucket: the requested rate kept, see ``stream_burst``).
 * A retransmission (same sender, command and params, higher ``confirmation``, within
   ``duplicate_window_us``) is ACKed again with the first result and not re-executed.
+
+The application-facing data types, the command checks and the builders of the messages we send live
+in private modules beside this one (``_camera_types``, ``_camera_commands``, ``_camera_status``);
+import them from here.
 """
 
 from __future__ import annotations
 
 import collections
-import enum
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Final
 
-from mav_bridge.messages import TARGET_DATA_IN_STATUS as _IN_STATUS
+from mav_bridge._camera_commands import (
+    IDEMPOTENT,
+    Handler,
+    Recent,
+    RefusalLog,
+    Reply,
+    as_int,
+    camera_id_ok,
+    same_params,
+    track_point,
+    track_rectangle,
+)
+from mav_bridge._camera_status import Stream, advance, camera_information_of, geo_status, image_status
+from mav_bridge._camera_types import (
+    GeoStatusInput,
+    OperatorRequest,
+    StopTrackingRequest,
+    TrackPointRequest,
+    TrackRectangleRequest,
+    TrackState,
+    TrackStatusInput,
+)
 from mav_bridge.messages import (
     CameraCapFlags,
     CommandIn,
@@ -48,15 +71,10 @@ from mav_bridge.messages import (
     MavMessage,
     MavResult,
     MsgId,
-    TrackingMode,
-    TrackingStatusFlags,
     as_command,
     as_heartbeat,
-    camera_information,
     command_ack,
     heartbeat,
-    tracking_geo_status,
-    tracking_image_status,
 )
 
 __all__ = [
@@ -75,124 +93,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _STREAMABLE: Final = (MsgId.CAMERA_TRACKING_IMAGE_STATUS, MsgId.CAMERA_TRACKING_GEO_STATUS)
-
-
-# ------------------------------------------------------------------------------------------------
-# inputs from the application
-
-
-class TrackState(enum.Enum):
-    """Tracker state as the camera component reports it (the application maps its own states)."""
-
-    IDLE = "idle"
-    ACTIVE = "active"
-    COASTING = "coasting"  # predicted through occlusion → CAMERA_TRACKING_STATUS_FLAGS_COASTING
-    ERROR = "error"
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-@dataclass(frozen=True, slots=True)
-class TrackStatusInput:
-    """The latest tracker output, in normalised image coordinates (0..1, origin top-left).
-
-    ``box_norm`` is ``(x, y, w, h)`` with ``x, y`` the top-left corner — the same tuple as
-    ``perception.types.BoxNorm.as_tuple()``. ``point_norm`` is ``(x, y)``; ``radius_norm`` is a
-    fraction of the image width. ACTIVE/COASTING need a box or a point; POINT mode without a point
-    reports the box centre. Values outside 0..1 are clipped when the status message is built.
-    """
-
-    t_us: int
-    state: TrackState
-    box_norm: tuple[float, float, float, float] | None = None
-    point_norm: tuple[float, float] | None = None
-    radius_norm: float | None = None
-    mode: TrackingMode = TrackingMode.RECTANGLE
-
-    def __post_init__(self) -> None:
-        if self.box_norm is not None:
-            if len(self.box_norm) != 4 or not _finite(*self.box_norm):
-                raise ValueError(f"box_norm must be 4 finite numbers (x, y, w, h), got {self.box_norm}")
-            if self.box_norm[2] < 0 or self.box_norm[3] < 0:
-                raise ValueError(f"box_norm needs w, h >= 0, got {self.box_norm}")
-        if self.point_norm is not None and (len(self.point_norm) != 2 or not _finite(*self.point_norm)):
-            raise ValueError(f"point_norm must be 2 finite numbers (x, y), got {self.point_norm}")
-        if self.radius_norm is not None and not (_finite(self.radius_norm) and self.radius_norm >= 0):
-            raise ValueError(f"radius_norm must be finite and >= 0, got {self.radius_norm}")
-        if self.state in (TrackState.ACTIVE, TrackState.COASTING):
-            if self.mode is TrackingMode.NONE:
-                raise ValueError(f"{self.state.name} track status needs mode POINT or RECTANGLE")
-            if self.box_norm is None and self.point_norm is None:
-                raise ValueError(f"{self.state.name} track status needs box_norm or point_norm")
-            if self.mode is TrackingMode.RECTANGLE and self.box_norm is None:
-                raise ValueError("RECTANGLE mode needs box_norm")
-
-
-@dataclass(frozen=True, slots=True)
-class GeoStatusInput:
-    """Target position estimate for CAMERA_TRACKING_GEO_STATUS (WGS84; NaN = unknown)."""
-
-    t_us: int
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    h_acc_m: float = math.nan
-    v_acc_m: float = math.nan
-    vel_ned_m_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    vel_acc_m_s: float = math.nan
-    dist_m: float = math.nan
-    hdg_rad: float = math.nan
-    hdg_acc_rad: float = math.nan
-
-    def __post_init__(self) -> None:
-        if not (_finite(self.lat_deg, self.lon_deg, self.alt_amsl_m)
-                and -90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
-            raise ValueError(f"GeoStatusInput needs finite lat/lon/alt in range, got "
-                             f"{self.lat_deg}, {self.lon_deg}, {self.alt_amsl_m}")
-
-
-# ------------------------------------------------------------------------------------------------
-# outputs to the application
-
-
-@dataclass(frozen=True, slots=True)
-class TrackRectangleRequest:
-    """Operator asked to track a rectangle (normalised corners, origin top-left)."""
-
-    t_us: int
-    source: tuple[int, int]
-    top_left_x: float
-    top_left_y: float
-    bottom_right_x: float
-    bottom_right_y: float
-
-    @property
-    def box_norm(self) -> tuple[float, float, float, float]:
-        """``(x, y, w, h)``, ready for ``perception.types.BoxNorm(*req.box_norm)``."""
-        return (self.top_left_x, self.top_left_y,
-                self.bottom_right_x - self.top_left_x, self.bottom_right_y - self.top_left_y)
-
-
-@dataclass(frozen=True, slots=True)
-class TrackPointRequest:
-    """Operator asked to track a point; ``radius`` is a fraction of image width, ``None`` if unset."""
-
-    t_us: int
-    source: tuple[int, int]
-    x: float
-    y: float
-    radius: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class StopTrackingRequest:
-    t_us: int
-    source: tuple[int, int]
-
-
-OperatorRequest = TrackRectangleRequest | TrackPointRequest | StopTrackingRequest
 
 
 # ------------------------------------------------------------------------------------------------
@@ -285,106 +185,6 @@ class CameraStats:
     sent: collections.Counter[str] = field(default_factory=collections.Counter)  # by message name
 
 
-class _RefusalLog:
-    """One log line per refused command for the first few of each interval, then a count."""
-
-    def __init__(self, burst: int, interval_us: int) -> None:
-        self._burst, self._interval_us = burst, interval_us
-        self._window_start: int | None = None
-        self._in_window = 0
-        self.suppressed = 0
-        """Refusals not logged one by one since the last summary."""
-
-    def log(self, line: str, now_us: int | None) -> None:
-        now = now_us if now_us is not None else 0
-        if self._window_start is None or now - self._window_start >= self._interval_us:
-            if self.suppressed:
-                logger.warning("%d more commands refused in the last %.0f s (not logged one by one)",
-                               self.suppressed, self._interval_us / 1e6)
-            self._window_start, self._in_window, self.suppressed = now, 0, 0
-        self._in_window += 1
-        if self._in_window <= self._burst:
-            logger.info("%s", line)
-        else:
-            self.suppressed += 1
-
-
-@dataclass(slots=True)
-class _Stream:
-    interval_us: int
-    next_due_us: int
-    auto: bool = False
-    tokens: float = 1.0
-    """Messages the stream may send now (token bucket, refilled one per interval)."""
-    refilled_us: int | None = None
-    fresh: bool = False
-    """A new result arrived since the last message of this stream."""
-    fresh_us: int | None = None
-    result_interval_us: float | None = None
-    """Smoothed time between results (``None``: fewer than two so far)."""
-
-    def mark_fresh(self, now_us: int) -> None:
-        if self.fresh_us is not None and now_us > self.fresh_us:
-            dt = float(now_us - self.fresh_us)
-            ema = self.result_interval_us
-            self.result_interval_us = dt if ema is None else 0.8 * ema + 0.2 * dt
-        self.fresh_us = now_us
-        self.fresh = True
-
-    def fresh_threshold(self) -> float:
-        """Tokens a fresh result needs: while results come at about the stream's rate, one may go
-        up to half an interval early (their jitter); when they come faster, a whole token (the
-        stream's own message is then always a recent result)."""
-        ema = self.result_interval_us
-        return -0.5 if ema is not None and ema >= 0.75 * self.interval_us else 1.0
-
-    def refill(self, now_us: int, burst: float) -> None:
-        if self.refilled_us is not None and now_us > self.refilled_us:
-            self.tokens = min(burst, self.tokens + (now_us - self.refilled_us) / self.interval_us)
-        self.refilled_us = now_us if self.refilled_us is None else max(self.refilled_us, now_us)
-
-
-@dataclass(slots=True)
-class _Recent:
-    confirmation: int
-    params: tuple[float, ...]
-    result: MavResult
-    t_us: int
-
-
-@dataclass(frozen=True, slots=True)
-class _Reply:
-    result: MavResult
-    after: tuple[MavMessage, ...] = ()
-    request: OperatorRequest | None = None
-    reason: str = ""
-
-
-_Handler = Callable[[CommandIn, int, bool], "_Reply | None"]
-
-#: Commands whose effects are idempotent requests: a retransmission is simply executed again.
-_IDEMPOTENT: Final = frozenset({MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_CAMERA_INFORMATION})
-
-
-def _same_params(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
-    return all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b, strict=True))
-
-
-def _as_int(value: float) -> int | None:
-    """The integer a float parameter carries, ``None`` if NaN/inf or not integral."""
-    if not math.isfinite(value) or value != math.floor(value):
-        return None
-    return int(value)
-
-
-def _unit(value: float) -> bool:
-    return math.isfinite(value) and 0.0 <= value <= 1.0
-
-
-def _clip01(v: float) -> float:
-    return min(1.0, max(0.0, v))
-
-
 # ------------------------------------------------------------------------------------------------
 
 
@@ -398,13 +198,13 @@ class CameraComponent:
         self._autopilot: HeartbeatIn | None = None
         self._boot_us: int | None = None
         self._next_heartbeat_us: int | None = None
-        self._refusals = _RefusalLog(self.config.refusal_log_burst, self.config.refusal_log_interval_us)
-        self._streams: dict[int, _Stream] = {}
+        self._refusals = RefusalLog(self.config.refusal_log_burst, self.config.refusal_log_interval_us)
+        self._streams: dict[int, Stream] = {}
         self._track: TrackStatusInput | None = None
         self._geo: GeoStatusInput | None = None
         self._requests: collections.deque[OperatorRequest] = collections.deque()
-        self._recent: dict[tuple[int, int, int], _Recent] = {}
-        self._handlers: dict[int, _Handler] = {
+        self._recent: dict[tuple[int, int, int], Recent] = {}
+        self._handlers: dict[int, Handler] = {
             MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
             MavCmd.REQUEST_CAMERA_INFORMATION: self._cmd_request_camera_information,
             MavCmd.SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
@@ -484,28 +284,16 @@ class CameraComponent:
         interval = self.config.heartbeat_interval_us
         if self._next_heartbeat_us is None or now_us >= self._next_heartbeat_us:
             out.append(self._sent(heartbeat()))
-            self._next_heartbeat_us = _advance(self._next_heartbeat_us, interval, now_us)
+            self._next_heartbeat_us = advance(self._next_heartbeat_us, interval, now_us)
         burst = self.config.stream_burst
         for msg_id, stream in self._streams.items():
-            stream.refill(now_us, burst)
-            # a fresh result may borrow (its debt is repaid before the next message): see
-            # _Stream.fresh_threshold; the long-run rate stays the requested one
-            fresh_ok = stream.fresh and stream.tokens >= stream.fresh_threshold()
-            repeat_ok = now_us >= stream.next_due_us and stream.tokens >= 1.0
-            if not (fresh_ok or repeat_ok):
+            # a fresh result goes out at once, a repeat on schedule (token bucket: Stream.due)
+            if not stream.due(now_us, burst):
                 continue
-            if fresh_ok:
-                # Re-phase on the results: the next repeat is due half an interval after the next
-                # result is expected, so while results arrive at about the stream's rate each goes
-                # out at once and no stale repeat takes its token; when they stop, repeats resume.
-                stream.next_due_us = now_us + stream.interval_us * 3 // 2
-            else:
-                stream.next_due_us = _advance(stream.next_due_us, stream.interval_us, now_us)
             built = self._build_stream_message(msg_id)
             if built is not None:
                 out.append(self._sent(built))
-                stream.tokens -= 1.0
-                stream.fresh = False
+                stream.spend()
         return out
 
     # ---------------------------------------------------------------------------- internals
@@ -559,30 +347,30 @@ class CameraComponent:
             if broadcast:
                 self.stats.ignored_broadcast += 1
                 return []
-            return self._ack(cmd, _Reply(MavResult.UNSUPPORTED, reason="unknown command"), now_us=now_us)
+            return self._ack(cmd, Reply(MavResult.UNSUPPORTED, reason="unknown command"), now_us=now_us)
 
         key = (cmd.src_system, cmd.src_component, cmd.command)
         prev = self._recent.get(key)
-        if (cmd.command not in _IDEMPOTENT and prev is not None and cmd.confirmation > prev.confirmation
+        if (cmd.command not in IDEMPOTENT and prev is not None and cmd.confirmation > prev.confirmation
                 and now_us - prev.t_us <= self.config.duplicate_window_us
-                and _same_params(prev.params, cmd.params)):
+                and same_params(prev.params, cmd.params)):
             prev.confirmation = cmd.confirmation
             self.stats.duplicates += 1
             logger.debug("retransmission of command %d (confirmation %d): re-ACK %s",
                          cmd.command, cmd.confirmation, prev.result.name)
-            return self._ack(cmd, _Reply(prev.result, reason="retransmission"), count=False, now_us=now_us)
+            return self._ack(cmd, Reply(prev.result, reason="retransmission"), count=False, now_us=now_us)
 
         reply = handler(cmd, now_us, broadcast)
         if reply is None:  # broadcast for something that is not ours to answer
             self.stats.ignored_broadcast += 1
             return []
         self._prune_recent(now_us)
-        self._recent[key] = _Recent(cmd.confirmation, cmd.params, reply.result, now_us)
+        self._recent[key] = Recent(cmd.confirmation, cmd.params, reply.result, now_us)
         if reply.request is not None and reply.result is MavResult.ACCEPTED:
             self._requests.append(reply.request)
         return self._ack(cmd, reply, now_us=now_us)
 
-    def _ack(self, cmd: CommandIn, reply: _Reply, *, count: bool = True,
+    def _ack(self, cmd: CommandIn, reply: Reply, *, count: bool = True,
              now_us: int | None = None) -> list[MavMessage]:
         if count:
             self.stats.commands[cmd.command] += 1
@@ -607,181 +395,86 @@ class CameraComponent:
         for k in stale:
             del self._recent[k]
 
-    def _camera_id_ok(self, value: float) -> bool:
-        """Target Camera ID: NaN (unset, as MAVSDK sends), 0 (all cameras) or our own compid."""
-        if math.isnan(value):
-            return True
-        return _as_int(value) in (0, self.config.component_id)
-
     # ---------------------------------------------------------------------------- commands
     def _cmd_request_message(  # noqa: PLR0911
         self, cmd: CommandIn, now_us: int, broadcast: bool,
-    ) -> _Reply | None:
-        msg_id = _as_int(cmd.param(1))
+    ) -> Reply | None:
+        msg_id = as_int(cmd.param(1))
         if msg_id is None:
-            return None if broadcast else _Reply(MavResult.DENIED, reason="message id is not an integer")
+            return None if broadcast else Reply(MavResult.DENIED, reason="message id is not an integer")
         if msg_id == MsgId.CAMERA_INFORMATION:
-            return _Reply(MavResult.ACCEPTED, (self._camera_information(now_us),))
+            return Reply(MavResult.ACCEPTED, (self._camera_information(now_us),))
         if msg_id == MsgId.HEARTBEAT:
-            return _Reply(MavResult.ACCEPTED, (heartbeat(),))
+            return Reply(MavResult.ACCEPTED, (heartbeat(),))
         if msg_id == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
-            return _Reply(MavResult.ACCEPTED, (self._image_status(),))
+            return Reply(MavResult.ACCEPTED, (image_status(self._track),))
         if msg_id == MsgId.CAMERA_TRACKING_GEO_STATUS and self.config.advertise_geo_status:
-            geo = self._geo_status()
+            geo = geo_status(self._track, self._geo)
             if geo is None:
-                return _Reply(MavResult.TEMPORARILY_REJECTED, reason="no target geolocation yet")
-            return _Reply(MavResult.ACCEPTED, (geo,))
-        return None if broadcast else _Reply(MavResult.UNSUPPORTED, reason=f"message {msg_id} not provided")
+                return Reply(MavResult.TEMPORARILY_REJECTED, reason="no target geolocation yet")
+            return Reply(MavResult.ACCEPTED, (geo,))
+        return None if broadcast else Reply(MavResult.UNSUPPORTED, reason=f"message {msg_id} not provided")
 
-    def _cmd_request_camera_information(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> _Reply:
+    def _cmd_request_camera_information(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
         if cmd.param(1) == 0:  # "0: No action"
-            return _Reply(MavResult.ACCEPTED)
-        return _Reply(MavResult.ACCEPTED, (self._camera_information(now_us),))
+            return Reply(MavResult.ACCEPTED)
+        return Reply(MavResult.ACCEPTED, (self._camera_information(now_us),))
 
-    def _cmd_set_message_interval(self, cmd: CommandIn, now_us: int, broadcast: bool) -> _Reply | None:
-        msg_id = _as_int(cmd.param(1))
+    def _cmd_set_message_interval(self, cmd: CommandIn, now_us: int, broadcast: bool) -> Reply | None:
+        msg_id = as_int(cmd.param(1))
         streamable = msg_id in _STREAMABLE and (
             msg_id != MsgId.CAMERA_TRACKING_GEO_STATUS or self.config.advertise_geo_status)
         if msg_id is None or not streamable:
-            return None if broadcast else _Reply(MavResult.UNSUPPORTED,
-                                                 reason=f"no stream for {cmd.param(1)}")
-        interval = _as_int(cmd.param(2))
+            return None if broadcast else Reply(MavResult.UNSUPPORTED,
+                                                reason=f"no stream for {cmd.param(1)}")
+        interval = as_int(cmd.param(2))
         cfg = self.config
         if interval == -1:
             self._streams.pop(msg_id, None)
             logger.info("stream %d off", msg_id)
-            return _Reply(MavResult.ACCEPTED)
+            return Reply(MavResult.ACCEPTED)
         if interval == 0:
             interval = cfg.default_stream_interval_us
         if interval is None or not cfg.min_stream_interval_us <= interval <= cfg.max_stream_interval_us:
-            return _Reply(MavResult.DENIED, reason=(
+            return Reply(MavResult.DENIED, reason=(
                 f"interval {cmd.param(2)} us outside -1, 0 or "
                 f"[{cfg.min_stream_interval_us}, {cfg.max_stream_interval_us}]"))
-        self._streams[msg_id] = _Stream(interval, now_us)
+        self._streams[msg_id] = Stream(interval, now_us)
         logger.info("stream %d every %d us", msg_id, interval)
-        return _Reply(MavResult.ACCEPTED)
+        return Reply(MavResult.ACCEPTED)
 
-    def _cmd_track_point(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> _Reply:
-        x, y, radius, cam = cmd.param(1), cmd.param(2), cmd.param(3), cmd.param(4)
-        if not self._camera_id_ok(cam):
-            return _Reply(MavResult.DENIED, reason=f"target camera id {cam} is not ours")
-        if not (_unit(x) and _unit(y)):
-            return _Reply(MavResult.DENIED, reason=f"point ({x}, {y}) outside 0..1")
-        if not (math.isnan(radius) or _unit(radius)):
-            return _Reply(MavResult.DENIED, reason=f"radius {radius} outside 0..1")
-        r = self.config.default_point_radius if math.isnan(radius) else radius
-        w_img, h_img = self.config.resolution_h_px, self.config.resolution_v_px
-        r_px = r * w_img
-        w_px = min(x * w_img + r_px, w_img) - max(x * w_img - r_px, 0.0)
-        h_px = min(y * h_img + r_px, h_img) - max(y * h_img - r_px, 0.0)
-        if min(w_px, h_px) < self.config.min_target_px:
-            return _Reply(MavResult.DENIED, reason=(
-                f"point target {w_px:.2f} x {h_px:.2f} px inside the image, need "
-                f"{self.config.min_target_px:g} px (radius {radius})"))
-        self._maybe_autostart(now_us)
-        req = TrackPointRequest(now_us, (cmd.src_system, cmd.src_component), x, y,
-                                None if math.isnan(radius) else radius)
-        return _Reply(MavResult.ACCEPTED, request=req, reason=f"track point ({x:.3f}, {y:.3f})")
+    def _cmd_track_point(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
+        return self._track_reply(track_point(self.config, cmd, now_us), now_us)
 
-    def _cmd_track_rectangle(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> _Reply:
-        tlx, tly, brx, bry, cam = cmd.params[:5]
-        if not self._camera_id_ok(cam):
-            return _Reply(MavResult.DENIED, reason=f"target camera id {cam} is not ours")
-        if not all(_unit(v) for v in (tlx, tly, brx, bry)):
-            return _Reply(MavResult.DENIED, reason=f"rectangle {tlx, tly, brx, bry} outside 0..1")
-        w_px = (brx - tlx) * self.config.resolution_h_px
-        h_px = (bry - tly) * self.config.resolution_v_px
-        if min(w_px, h_px) < self.config.min_target_px:
-            return _Reply(MavResult.DENIED, reason=(
-                f"degenerate rectangle ({w_px:.2f} x {h_px:.2f} px, need {self.config.min_target_px:g} px)"))
-        self._maybe_autostart(now_us)
-        req = TrackRectangleRequest(now_us, (cmd.src_system, cmd.src_component), tlx, tly, brx, bry)
-        return _Reply(MavResult.ACCEPTED, request=req,
-                      reason=f"track rectangle ({tlx:.3f}, {tly:.3f})-({brx:.3f}, {bry:.3f})")
+    def _cmd_track_rectangle(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
+        return self._track_reply(track_rectangle(self.config, cmd, now_us), now_us)
 
-    def _cmd_stop_tracking(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> _Reply:
-        if not self._camera_id_ok(cmd.param(1)):
-            return _Reply(MavResult.DENIED, reason=f"target camera id {cmd.param(1)} is not ours")
+    def _track_reply(self, reply: Reply, now_us: int) -> Reply:
+        """TRACK_POINT / TRACK_RECTANGLE accepted: start the image-status stream (``stream_on_track``)."""
+        if reply.result is MavResult.ACCEPTED:
+            self._maybe_autostart(now_us)
+        return reply
+
+    def _cmd_stop_tracking(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
+        if not camera_id_ok(self.config, cmd.param(1)):
+            return Reply(MavResult.DENIED, reason=f"target camera id {cmd.param(1)} is not ours")
         stream = self._streams.get(MsgId.CAMERA_TRACKING_IMAGE_STATUS)
         if stream is not None and stream.auto:
             del self._streams[MsgId.CAMERA_TRACKING_IMAGE_STATUS]
         req = StopTrackingRequest(now_us, (cmd.src_system, cmd.src_component))
-        return _Reply(MavResult.ACCEPTED, request=req, reason="stop tracking")
+        return Reply(MavResult.ACCEPTED, request=req, reason="stop tracking")
 
     def _maybe_autostart(self, now_us: int) -> None:
         if self.config.stream_on_track and MsgId.CAMERA_TRACKING_IMAGE_STATUS not in self._streams:
-            self._streams[MsgId.CAMERA_TRACKING_IMAGE_STATUS] = _Stream(
+            self._streams[MsgId.CAMERA_TRACKING_IMAGE_STATUS] = Stream(
                 self.config.default_stream_interval_us, now_us, auto=True)
 
     # ---------------------------------------------------------------------------- messages
     def _camera_information(self, now_us: int) -> MavMessage:
-        cfg = self.config
         boot = self._boot_us if self._boot_us is not None else now_us
-        return camera_information(
-            time_boot_ms=(now_us - boot) // 1000, vendor_name=cfg.vendor_name, model_name=cfg.model_name,
-            firmware_version=cfg.firmware_version, focal_length_mm=cfg.focal_length_mm,
-            sensor_size_h_mm=cfg.sensor_size_h_mm, sensor_size_v_mm=cfg.sensor_size_v_mm,
-            resolution_h_px=cfg.resolution_h_px, resolution_v_px=cfg.resolution_v_px,
-            flags=cfg.cap_flags, gimbal_device_id=cfg.gimbal_device_id,
-        )
+        return camera_information_of(self.config, time_boot_ms=(now_us - boot) // 1000)
 
     def _build_stream_message(self, msg_id: int) -> MavMessage | None:
         if msg_id == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
-            return self._image_status()
-        return self._geo_status()
-
-    def _image_status(self) -> MavMessage:
-        t = self._track
-        if t is None or t.state is TrackState.IDLE:
-            return _no_target(TrackingStatusFlags.IDLE)
-        if t.state is TrackState.ERROR:
-            return _no_target(TrackingStatusFlags.ERROR)
-        flags = _active_flags(t.state)
-        if t.mode is TrackingMode.RECTANGLE and t.box_norm is not None:
-            x, y, w, h = t.box_norm
-            rect = (_clip01(x), _clip01(y), _clip01(x + w), _clip01(y + h))
-            return tracking_image_status(status=flags, mode=TrackingMode.RECTANGLE,
-                                         target_data=_IN_STATUS, rect=rect)
-        if t.point_norm is not None:
-            px, py = t.point_norm
-        elif t.box_norm is not None:
-            bx, by, bw, bh = t.box_norm
-            px, py = bx + bw / 2, by + bh / 2
-        else:  # excluded by TrackStatusInput validation
-            return _no_target(TrackingStatusFlags.ERROR)
-        radius = math.nan if t.radius_norm is None else min(1.0, t.radius_norm)
-        return tracking_image_status(status=flags, mode=TrackingMode.POINT, target_data=_IN_STATUS,
-                                     point=(_clip01(px), _clip01(py)), radius=radius)
-
-    def _geo_status(self) -> MavMessage | None:
-        g = self._geo
-        if g is None:
-            return None
-        t = self._track
-        if t is None or t.state is TrackState.IDLE:
-            flags = TrackingStatusFlags.IDLE
-        elif t.state is TrackState.ERROR:
-            flags = TrackingStatusFlags.ERROR
-        else:
-            flags = _active_flags(t.state)
-        return tracking_geo_status(
-            status=flags, lat_deg=g.lat_deg, lon_deg=g.lon_deg, alt_amsl_m=g.alt_amsl_m, h_acc_m=g.h_acc_m,
-            v_acc_m=g.v_acc_m, vel_ned_m_s=g.vel_ned_m_s, vel_acc_m_s=g.vel_acc_m_s, dist_m=g.dist_m,
-            hdg_rad=g.hdg_rad, hdg_acc_rad=g.hdg_acc_rad,
-        )
-
-
-def _no_target(status: TrackingStatusFlags) -> MavMessage:
-    return tracking_image_status(status=status, mode=TrackingMode.NONE, target_data=0)
-
-
-def _active_flags(state: TrackState) -> TrackingStatusFlags:
-    return TrackingStatusFlags.ACTIVE if state is TrackState.ACTIVE else TrackingStatusFlags.COASTING
-
-
-def _advance(due_us: int | None, interval_us: int, now_us: int) -> int:
-    """Next deadline without drift; if we fell more than one interval behind, restart from now."""
-    if due_us is None:
-        return now_us + interval_us
-    nxt = due_us + interval_us
-    return nxt if nxt > now_us else now_us + interval_us
+            return image_status(self._track)
+        return geo_status(self._track, self._geo)

@@ -39,6 +39,9 @@ Rules followed (reference/MAVLINK.md §2, §3):
 * **Stopping**: when the target is invalid, NaN, or coasting longer than ``max_coast_us`` — or no
   :meth:`step` came for ``input_timeout_us`` — the output is zero rates and the integrator is reset.
   Zero rates are kept streaming while started: ArduPilot holds the last *rate* target otherwise.
+
+The configuration, the PID axis and the gain schedule live in the private ``_gimbal_control`` module
+beside this one; import them from here.
 """
 
 from __future__ import annotations
@@ -50,10 +53,21 @@ import math
 from dataclasses import dataclass, field
 from typing import Final
 
+from mav_bridge._gimbal_control import (
+    Axis,
+    GimbalConfig,
+    GimbalFlavour,
+    PidGains,
+    RateCommand,
+    angle_errors_rad,
+    flavour_from_autopilot,
+    integrate_legacy,
+    norm_error_to_angle_rad,
+    rate_caps,
+    yaw_gain_compensation,
+)
 from mav_bridge.geo import quat_to_euler_zyx
 from mav_bridge.messages import (
-    MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_AUTOPILOT_PX4,
     GimbalManagerFlags,
     MavCmd,
     MavMessage,
@@ -87,100 +101,6 @@ _RELEASE: Final = -3
 _UNCHANGED: Final = -1
 
 
-class GimbalFlavour(enum.Enum):
-    ARDUPILOT = "ardupilot"
-    PX4 = "px4"
-    MOUNT_LEGACY = "mount_legacy"
-
-
-def flavour_from_autopilot(autopilot: int) -> GimbalFlavour | None:
-    """HEARTBEAT.autopilot → flavour (ARDUPILOTMEGA 3, PX4 12); ``None`` for anything else."""
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return GimbalFlavour.ARDUPILOT
-    if autopilot == MAV_AUTOPILOT_PX4:
-        return GimbalFlavour.PX4
-    return None
-
-
-def norm_error_to_angle_rad(error_norm: float, fov_rad: float) -> float:
-    """Pinhole: offset from the image centre as a fraction of the image size → angle off the axis."""
-    return math.atan(2.0 * error_norm * math.tan(fov_rad / 2.0))
-
-
-@dataclass(frozen=True, slots=True)
-class PidGains:
-    """Gains on angle error (rad) → rate (rad/s): kp [1/s], ki [1/s²], kd [1]."""
-
-    kp: float = 2.5
-    ki: float = 0.6
-    kd: float = 0.08
-    derivative_tau_s: float = 0.05      # low-pass on the derivative of the measurement
-    max_integral_rate_rad_s: float = 0.3  # clamp on ki·∫e (anti-windup, second line)
-
-    def __post_init__(self) -> None:
-        if not (self.kp >= 0 and self.ki >= 0 and self.kd >= 0 and self.derivative_tau_s >= 0
-                and self.max_integral_rate_rad_s >= 0):
-            raise ValueError(f"PID gains must be >= 0, got {self}")
-
-
-@dataclass(frozen=True, slots=True)
-class GimbalConfig:
-    """Everything configurable about gimbal control, defaults in one place.
-
-    ``system_id``/``target_system`` ``None``: learned from the vehicle heartbeat (same rule as the
-    camera component). ``flavour`` ``None``: from that heartbeat's autopilot field.
-    """
-
-    component_id: int = 100                 # our own compid (the camera's)
-    system_id: int | None = None
-    target_system: int | None = None        # the gimbal manager = the autopilot
-    target_component: int = 1
-    flavour: GimbalFlavour | None = None
-    gimbal_device_id: int = 0               # 0 = primary / all gimbals of the manager
-    hfov_rad: float = math.radians(60.0)
-    vfov_rad: float = math.radians(47.0)
-    rate_hz: float = 25.0                   # setpoint stream, 20..50 Hz
-    yaw: PidGains = field(default_factory=PidGains)
-    pitch: PidGains = field(default_factory=PidGains)
-    max_rate_rad_s: float = math.radians(90.0)
-    max_accel_rad_s2: float = math.radians(720.0)
-    deadband_rad: float = math.radians(0.5)
-    anti_windup: bool = True                # conditional integration (tests switch it off to compare)
-    yaw_lock: bool = False                  # True: yaw rate relative to North (earth frame)
-    max_coast_us: int = 1_000_000           # coasting longer than this → stop moving
-    input_timeout_us: int = 300_000         # no step() for this long → stop moving
-    configure_timeout_us: int = 1_000_000
-    configure_retries: int = 3
-    legacy_pitch_limits_deg: tuple[float, float] = (-90.0, 30.0)
-    max_yaw_compensation: float = 4.0       # cap on 1/cos(pitch) (reached at ~75.5 deg down)
-    # Gain schedule on the tracker's update interval: between two tracker updates the commanded
-    # rate may move the image by at most this many target boxes (the box floored at
-    # min_search_norm of the image). A local tracker searches a region a few boxes wide around its
-    # last box; when updates come slowly (a loaded companion computer, a slow tracker, 2 fps) an
-    # uncapped slew moves the target out of that region between two frames and the track is lost.
-    max_shift_boxes_per_update: float = 0.5
-    min_search_norm: float = 0.05
-
-    def __post_init__(self) -> None:
-        if not 20.0 <= self.rate_hz <= 50.0:
-            raise ValueError(f"gimbal setpoint rate must be 20..50 Hz, got {self.rate_hz}")
-        if not (0 < self.hfov_rad < math.pi and 0 < self.vfov_rad < math.pi):
-            raise ValueError("hfov_rad and vfov_rad must be in (0, pi)")
-        if not (self.max_rate_rad_s > 0 and self.max_accel_rad_s2 > 0 and self.deadband_rad >= 0):
-            raise ValueError("max_rate_rad_s, max_accel_rad_s2 must be > 0 and deadband_rad >= 0")
-        if not (self.max_shift_boxes_per_update > 0 and 0 < self.min_search_norm <= 1):
-            raise ValueError("max_shift_boxes_per_update must be > 0 and min_search_norm in (0, 1], "
-                             f"got {self.max_shift_boxes_per_update} and {self.min_search_norm}")
-        if self.configure_retries < 0 or self.configure_timeout_us <= 0:
-            raise ValueError("configure_retries must be >= 0 and configure_timeout_us > 0")
-        if not 0 <= self.gimbal_device_id <= 255 or not 1 <= self.component_id <= 255:
-            raise ValueError("gimbal_device_id must be 0..255 and component_id 1..255")
-
-    @property
-    def interval_us(self) -> int:
-        return round(1e6 / self.rate_hz)
-
-
 class ControlState(enum.Enum):
     IDLE = "idle"                # not started
     WAITING_IDS = "waiting_ids"  # started, sysid/target/flavour not known yet
@@ -189,16 +109,6 @@ class ControlState(enum.Enum):
     FAILED = "failed"            # refused or never ACKed; setpoints still streamed (harmless)
     RELEASING = "releasing"      # release sent, no ACK yet
     RELEASED = "released"
-
-
-@dataclass(frozen=True, slots=True)
-class RateCommand:
-    """The last rate setpoint computed (rad/s; yaw positive right, pitch positive up)."""
-
-    t_us: int
-    yaw_rate_rad_s: float
-    pitch_rate_rad_s: float
-    moving: bool
 
 
 @dataclass(slots=True)
@@ -217,50 +127,6 @@ class GimbalStats:
     saturated_steps: int = 0
     mount_acks: collections.Counter[str] = field(default_factory=collections.Counter)
     sent: collections.Counter[str] = field(default_factory=collections.Counter)
-
-
-@dataclass(slots=True)
-class _Axis:
-    """One PID axis on angle error (rad) → rate (rad/s)."""
-
-    gains: PidGains
-    integral: float = 0.0           # ki·∫e dt, in rad/s
-    prev_meas: float | None = None
-    d_filt: float = 0.0
-    output: float = 0.0
-
-    def reset(self) -> None:
-        self.integral = 0.0
-        self.prev_meas = None
-        self.d_filt = 0.0
-        self.output = 0.0
-
-    def update(self, err_rad: float, dt_s: float, cfg: GimbalConfig,
-               max_rate_rad_s: float) -> tuple[float, bool]:
-        g = self.gains
-        if self.prev_meas is not None and dt_s > 0:
-            raw = (err_rad - self.prev_meas) / dt_s
-            a = dt_s / (g.derivative_tau_s + dt_s)
-            self.d_filt += a * (raw - self.d_filt)
-        self.prev_meas = err_rad
-        if abs(err_rad) <= cfg.deadband_rad:
-            target = 0.0  # hold still; integrator frozen
-            saturated = False
-        else:
-            p = g.kp * err_rad
-            d = g.kd * self.d_filt
-            unsat = p + self.integral + d
-            saturated = abs(unsat) >= max_rate_rad_s
-            pushing_out = saturated and (unsat > 0) == (err_rad > 0)
-            if not (cfg.anti_windup and pushing_out):
-                self.integral += g.ki * err_rad * dt_s
-                if cfg.anti_windup:
-                    lim = g.max_integral_rate_rad_s
-                    self.integral = max(-lim, min(lim, self.integral))
-            target = max(-max_rate_rad_s, min(max_rate_rad_s, p + self.integral + d))
-        step = cfg.max_accel_rad_s2 * dt_s if dt_s > 0 else math.inf
-        self.output = max(self.output - step, min(self.output + step, target))
-        return self.output, saturated
 
 
 @dataclass(slots=True)
@@ -283,8 +149,8 @@ class GimbalController:
         self._flavour: GimbalFlavour | None = self.config.flavour
         self._state = ControlState.IDLE
         self._pending: _Pending | None = None
-        self._yaw = _Axis(self.config.yaw)
-        self._pitch = _Axis(self.config.pitch)
+        self._yaw = Axis(self.config.yaw)
+        self._pitch = Axis(self.config.pitch)
         self._last_step_us: int | None = None
         self._recent_dt_s: collections.deque[float] = collections.deque(maxlen=5)
         """The last few update intervals: the rate cap plans for the longest of them."""
@@ -409,45 +275,21 @@ class GimbalController:
             self._pitch.reset()
             self._command = RateCommand(now_us, 0.0, 0.0, moving=False)
         else:
-            ex = max(-0.5, min(0.5, error_norm_x))
-            ey = max(-0.5, min(0.5, error_norm_y))
-            comp = self._yaw_gain_compensation()
-            yaw_err = norm_error_to_angle_rad(ex, cfg.hfov_rad) * comp
-            pitch_err = -norm_error_to_angle_rad(ey, cfg.vfov_rad)  # target below → pitch down
+            comp = yaw_gain_compensation(cfg, self._gimbal_angles_deg)
+            yaw_err, pitch_err = angle_errors_rad(cfg, error_norm_x, error_norm_y, comp)
             # plan for the longest recent interval (on a loaded computer the next one can be as
             # long); before any is known, for the longest the controller waits (input_timeout_us)
             planned = max(self._recent_dt_s, default=cfg.input_timeout_us * 1e-6)
-            yaw_cap, pitch_cap = self._rate_caps(planned, comp, target_size_norm)
+            yaw_cap, pitch_cap = rate_caps(cfg, planned, comp, target_size_norm)
             yaw_rate, sat_y = self._yaw.update(yaw_err, dt_s, cfg, yaw_cap)
             pitch_rate, sat_p = self._pitch.update(pitch_err, dt_s, cfg, pitch_cap)
             self.stats.saturated_steps += int(sat_y or sat_p)
             self._command = RateCommand(now_us, yaw_rate, pitch_rate,
                                         moving=yaw_rate != 0.0 or pitch_rate != 0.0)
-        self._integrate_legacy(dt_s)
+        if self._flavour is GimbalFlavour.MOUNT_LEGACY:
+            self._legacy_angles_deg = integrate_legacy(self._legacy_angles(), self._command, dt_s,
+                                                       cfg.legacy_pitch_limits_deg)
         return self.poll(now_us)
-
-    def _rate_caps(self, dt_s: float, yaw_compensation: float,
-                   size_norm: tuple[float, float] | None) -> tuple[float, float]:
-        """(yaw, pitch) rate limits for a tracker update interval of ``dt_s``: ``max_rate_rad_s``,
-        lowered so that one interval at that rate moves the image by at most
-        ``max_shift_boxes_per_update`` boxes of ``size_norm`` (yaw scaled like its error)."""
-        cfg = self.config
-        if dt_s <= 0 or size_norm is None:
-            return cfg.max_rate_rad_s, cfg.max_rate_rad_s
-        k = cfg.max_shift_boxes_per_update
-        w, h = (max(cfg.min_search_norm, abs(v)) if math.isfinite(v) else 1.0 for v in size_norm)
-        yaw = norm_error_to_angle_rad(k * w, cfg.hfov_rad) / dt_s * yaw_compensation
-        pitch = norm_error_to_angle_rad(k * h, cfg.vfov_rad) / dt_s
-        return min(cfg.max_rate_rad_s, yaw), min(cfg.max_rate_rad_s, pitch)
-
-    def _yaw_gain_compensation(self) -> float:
-        """``1 / cos(pitch)``: a yaw turn about the vertical moves the image sideways only by
-        ``cos(pitch)`` of its angle, so a steeply pitched gimbal needs proportionally more yaw rate
-        for the same image-plane correction (clamped at ``max_yaw_compensation``)."""
-        if self._gimbal_angles_deg is None:
-            return 1.0
-        c = math.cos(math.radians(self._gimbal_angles_deg[0]))
-        return min(1.0 / max(c, 1e-6), self.config.max_yaw_compensation)
 
     def poll(self, now_us: int) -> list[MavMessage]:
         """Time-driven output: CONFIGURE retries and the setpoint stream (between frames too)."""
@@ -492,13 +334,7 @@ class GimbalController:
 
     def _configure_message(self, p: _Pending) -> MavMessage:
         sysid, target = self._ids()
-        primary = (_RELEASE, _RELEASE) if p.release else (sysid, self.config.component_id)
-        return do_gimbal_manager_configure(
-            target_system=target, target_component=self.config.target_component,
-            primary_sysid=primary[0], primary_compid=primary[1],
-            secondary_sysid=_UNCHANGED, secondary_compid=_UNCHANGED,
-            gimbal_device_id=self.config.gimbal_device_id, confirmation=p.confirmation,
-        )
+        return _configure_command(self.config, sysid, target, p)
 
     def _retries(self, now_us: int) -> list[MavMessage]:
         p = self._pending
@@ -528,10 +364,7 @@ class GimbalController:
             return  # somebody else's ACK
         if self._target_sysid is not None and src_system != self._target_sysid:
             return
-        try:
-            name = MavResult(result).name
-        except ValueError:
-            name = str(result)
+        name = _result_name(result)
         if command == MavCmd.DO_MOUNT_CONTROL:
             self.stats.mount_acks[name] += 1
             return
@@ -568,16 +401,12 @@ class GimbalController:
             self.stats.control_lost += 1
             logger.warning("gimbal: primary control now %d/%d, not us", *primary)
 
-    def _integrate_legacy(self, dt_s: float) -> None:
-        if self._flavour is not GimbalFlavour.MOUNT_LEGACY:
-            return
+    def _legacy_angles(self) -> tuple[float, float]:
+        """MOUNT_LEGACY's angle setpoint (pitch, yaw) in deg, seeded from the last
+        GIMBAL_DEVICE_ATTITUDE_STATUS (else 0, 0)."""
         if self._legacy_angles_deg is None:
             self._legacy_angles_deg = self._gimbal_angles_deg or (0.0, 0.0)
-        pitch, yaw = self._legacy_angles_deg
-        lo, hi = self.config.legacy_pitch_limits_deg
-        pitch = max(lo, min(hi, pitch + math.degrees(self._command.pitch_rate_rad_s) * dt_s))
-        yaw = (yaw + math.degrees(self._command.yaw_rate_rad_s) * dt_s + 180.0) % 360.0 - 180.0
-        self._legacy_angles_deg = (pitch, yaw)
+        return self._legacy_angles_deg
 
     def _ids(self) -> tuple[int, int]:
         """(our sysid, the manager's sysid); only called once :meth:`_ready`."""
@@ -592,27 +421,51 @@ class GimbalController:
         self.stats.setpoints_sent += 1
         if not cmd.moving:
             self.stats.zero_setpoints_sent += 1
-        if self._flavour is GimbalFlavour.ARDUPILOT:
-            flags = GimbalManagerFlags.YAW_LOCK if cfg.yaw_lock else GimbalManagerFlags.NONE
-            return gimbal_manager_set_pitchyaw(
-                target_system=target, target_component=cfg.target_component, flags=flags,
-                gimbal_device_id=cfg.gimbal_device_id, pitch_rad=_NAN, yaw_rad=_NAN,
-                pitch_rate_rad_s=cmd.pitch_rate_rad_s, yaw_rate_rad_s=cmd.yaw_rate_rad_s,
-            )
-        if self._flavour is GimbalFlavour.PX4:
-            flags = GimbalManagerFlags.ROLL_LOCK | GimbalManagerFlags.PITCH_LOCK
-            if cfg.yaw_lock:
-                flags |= GimbalManagerFlags.YAW_LOCK
-            return gimbal_manager_set_attitude(
-                target_system=target, target_component=cfg.target_component, flags=flags,
-                gimbal_device_id=cfg.gimbal_device_id, q_wxyz=(_NAN, _NAN, _NAN, _NAN),
-                angular_velocity_rad_s=(0.0, cmd.pitch_rate_rad_s, cmd.yaw_rate_rad_s),
-            )
-        if self._legacy_angles_deg is None:
-            self._legacy_angles_deg = self._gimbal_angles_deg or (0.0, 0.0)
-        pitch, yaw = self._legacy_angles_deg
+        if self._flavour is GimbalFlavour.ARDUPILOT or self._flavour is GimbalFlavour.PX4:
+            return _rate_setpoint(cfg, self._flavour, target, cmd)
+        pitch, yaw = self._legacy_angles()
         return do_mount_control(target_system=target, target_component=cfg.target_component,
                                 pitch_deg=pitch, roll_deg=0.0, yaw_deg=yaw)
+
+
+def _configure_command(cfg: GimbalConfig, sysid: int, target: int, p: _Pending) -> MavMessage:
+    """DO_GIMBAL_MANAGER_CONFIGURE taking primary control for ``sysid`` (our compid), or releasing it
+    (``-3/-3``: only if still ours); secondary unchanged."""
+    primary = (_RELEASE, _RELEASE) if p.release else (sysid, cfg.component_id)
+    return do_gimbal_manager_configure(
+        target_system=target, target_component=cfg.target_component,
+        primary_sysid=primary[0], primary_compid=primary[1],
+        secondary_sysid=_UNCHANGED, secondary_compid=_UNCHANGED,
+        gimbal_device_id=cfg.gimbal_device_id, confirmation=p.confirmation,
+    )
+
+
+def _result_name(result: int) -> str:
+    """MAV_RESULT name for the counters; the number itself if we do not know it."""
+    try:
+        return MavResult(result).name
+    except ValueError:
+        return str(result)
+
+
+def _rate_setpoint(cfg: GimbalConfig, flavour: GimbalFlavour, target: int, cmd: RateCommand) -> MavMessage:
+    """The rate command as the v2 flavour's setpoint: ArduPilot GIMBAL_MANAGER_SET_PITCHYAW, PX4
+    GIMBAL_MANAGER_SET_ATTITUDE (angles NaN, so only the rates apply; see the module docstring)."""
+    if flavour is GimbalFlavour.ARDUPILOT:
+        flags = GimbalManagerFlags.YAW_LOCK if cfg.yaw_lock else GimbalManagerFlags.NONE
+        return gimbal_manager_set_pitchyaw(
+            target_system=target, target_component=cfg.target_component, flags=flags,
+            gimbal_device_id=cfg.gimbal_device_id, pitch_rad=_NAN, yaw_rad=_NAN,
+            pitch_rate_rad_s=cmd.pitch_rate_rad_s, yaw_rate_rad_s=cmd.yaw_rate_rad_s,
+        )
+    flags = GimbalManagerFlags.ROLL_LOCK | GimbalManagerFlags.PITCH_LOCK
+    if cfg.yaw_lock:
+        flags |= GimbalManagerFlags.YAW_LOCK
+    return gimbal_manager_set_attitude(
+        target_system=target, target_component=cfg.target_component, flags=flags,
+        gimbal_device_id=cfg.gimbal_device_id, q_wxyz=(_NAN, _NAN, _NAN, _NAN),
+        angular_velocity_rad_s=(0.0, cmd.pitch_rate_rad_s, cmd.yaw_rate_rad_s),
+    )
 
 
 def _advance(due_us: int | None, interval_us: int, now_us: int) -> int:

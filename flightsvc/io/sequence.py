@@ -25,11 +25,8 @@ Public layouts read directly (all boxes converted to 0-based pixels, top-left or
 from __future__ import annotations
 
 import json
-import math
-import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from collections.abc import Sequence as SequenceABC
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +35,20 @@ import numpy as np
 import numpy.typing as npt
 
 from flightsvc.errors import SequenceFormatError
-from perception.events import EventPacket, slice_by_time
-from perception.types import Frame, Modality, Observation
+from flightsvc.io._sequence_type import CANONICAL_FORMAT, PNG_PARAMS, VIDEO_SUFFIXES, FloatArray, Sequence
+from flightsvc.io.datasets import (
+    find_uav123_annotation,
+    image_files,
+    read_antiuav_video,
+    read_boxes,
+    read_canonical,
+    read_otb,
+    read_uav123,
+    read_visevent,
+    write_boxes,
+)
+from perception.events import EventPacket
+from perception.types import Modality
 from pinhole import Intrinsics
 
 __all__ = [
@@ -52,383 +61,6 @@ __all__ = [
     "write_sequence",
 ]
 
-PNG_PARAMS: tuple[int, ...] = (
-    cv2.IMWRITE_PNG_COMPRESSION, 1,
-    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
-    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
-)
-"""How frames are written (lossless PNG). The SUB filter with Huffman-only deflate: 640x480 RGB
-synthetic frames in 12 ms and 401 kB, against 28 ms and 434 kB for libpng's adaptive filters at
-level 1 (median of 15 writes of 3 frames of a ``flightsvc sim record`` flight, this 2-core
-machine): the recorder keeps up with 30 fps on a fraction of a core."""
-
-CANONICAL_FORMAT = "flightsvc-seq/1"
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
-EVENT_SUFFIXES = (".h5", ".hdf5", ".aedat4", ".raw", ".npz")
-
-FloatArray = npt.NDArray[np.float64]
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class Sequence:
-    """A sequence on disk: metadata and ground truth in memory, frames and events read lazily."""
-
-    name: str
-    path: Path
-    layout: str
-    width: int
-    height: int
-    modality: Modality
-    fps: float
-    timestamps_us: npt.NDArray[np.int64]
-    groundtruth: FloatArray
-    visible: npt.NDArray[np.bool_]
-    frame_files: tuple[Path, ...] = ()
-    video_file: Path | None = None
-    events_file: Path | None = None
-    event_sensor: tuple[int, int] | None = None
-    camera: Intrinsics | None = None
-    info: dict[str, Any] = field(default_factory=dict)
-    target_ned: FloatArray | None = None
-
-    def __len__(self) -> int:
-        return int(self.timestamps_us.shape[0])
-
-    @property
-    def has_events(self) -> bool:
-        return self.events_file is not None
-
-    def frames(self) -> Iterator[Frame]:
-        """Frames in order, converted to the sequence's modality (gray/IR → HxW)."""
-        ts = self.timestamps_us
-        if self.video_file is not None:
-            yield from self._video_frames(ts)
-            return
-        for i, path in enumerate(self.frame_files):
-            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if image is None:
-                raise SequenceFormatError(path, "cannot decode image")
-            yield Frame(int(ts[i]), self._convert(np.asarray(image, dtype=np.uint8)), self.modality)
-
-    def _video_frames(self, ts: npt.NDArray[np.int64]) -> Iterator[Frame]:
-        assert self.video_file is not None
-        cap = cv2.VideoCapture(str(self.video_file))
-        try:
-            if not cap.isOpened():
-                raise SequenceFormatError(self.video_file, "cannot open video")
-            for i in range(len(self)):
-                ok, image = cap.read()
-                if not ok:
-                    raise SequenceFormatError(
-                        self.video_file, f"video ended after {i} of {len(self)} frames",
-                        offset=i, unit="frame",
-                    )
-                yield Frame(int(ts[i]), self._convert(np.asarray(image, dtype=np.uint8)), self.modality)
-        finally:
-            cap.release()
-
-    def _convert(self, bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-        if self.modality is Modality.RGB:
-            return bgr
-        return np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
-
-    def events(self) -> EventPacket | None:
-        """All events of the sequence (``None`` for frames-only sequences)."""
-        if self.events_file is None:
-            return None
-        from flightsvc.io.events import read_events
-
-        return read_events(self.events_file)
-
-    def observations(self) -> Iterator[Observation]:
-        """Per frame ``k``: the frame and the events in ``[t_{k-1}, t_k)`` (``[start, t_0)`` for k=0)."""
-        packet = self.events()
-        prev = packet.t0_us if packet is not None else 0
-        for frame in self.frames():
-            ev = None
-            if packet is not None:
-                ev = slice_by_time(packet, prev, frame.t_us)
-                prev = max(prev, frame.t_us)
-            yield Observation(frame.t_us, frame, ev)
-
-
-# --------------------------------------------------------------------------------------------
-# Ground-truth text files
-
-
-_SPLIT = re.compile(r"[,\s]+")
-
-
-def read_boxes(path: Path, *, one_based: bool = False) -> FloatArray:
-    """Read ``x,y,w,h`` lines (comma, tab or space separated) into an (N, 4) array.
-
-    ``nan`` rows and all-zero rows mean "target absent" and come back as NaN rows. With
-    ``one_based`` the MATLAB convention (first pixel = 1) is converted to 0-based.
-    """
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SequenceFormatError(path, f"cannot read box file: {exc}") from exc
-    rows: list[list[float]] = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if not stripped:
-            continue
-        parts = [p for p in _SPLIT.split(stripped) if p]
-        if len(parts) != 4:
-            raise SequenceFormatError(path, f"expected 4 values, got {len(parts)}", lineno, "line")
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            raise SequenceFormatError(path, f"not a number in {stripped!r}", lineno, "line") from None
-        if any(math.isinf(v) for v in values) or (
-            all(math.isfinite(v) for v in values) and (values[2] < 0 or values[3] < 0)
-        ):
-            raise SequenceFormatError(path, f"invalid box {stripped!r}", lineno, "line")
-        rows.append(values)
-    boxes = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    absent = np.isnan(boxes).any(axis=1) | np.all(boxes == 0, axis=1) | (boxes[:, 2:] == 0).any(axis=1)
-    boxes[absent] = np.nan
-    if one_based:
-        boxes[:, :2] -= 1.0
-    return boxes
-
-
-def _present(boxes: FloatArray) -> npt.NDArray[np.bool_]:
-    """Rows that hold a box (not NaN)."""
-    return np.asarray(~np.isnan(boxes).any(axis=1), dtype=np.bool_)
-
-
-def _write_boxes(path: Path, boxes: FloatArray) -> None:
-    lines = []
-    for row in np.asarray(boxes, dtype=np.float64).reshape(-1, 4):
-        if np.isnan(row).any():
-            lines.append("nan,nan,nan,nan")
-        else:
-            lines.append(",".join(f"{v:.6g}" for v in row))
-    path.write_text("\n".join(lines) + ("\n" if lines else ""), encoding="utf-8")
-
-
-def _read_ints(path: Path) -> npt.NDArray[np.int64]:
-    values: list[int] = []
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            values.append(int(line.strip()))
-        except ValueError:
-            raise SequenceFormatError(path, f"not an integer: {line.strip()!r}", lineno, "line") from None
-    return np.array(values, dtype=np.int64)
-
-
-# --------------------------------------------------------------------------------------------
-# Layout readers
-
-
-def _image_files(directory: Path) -> tuple[Path, ...]:
-    return tuple(sorted(p for p in directory.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES))
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise SequenceFormatError(path, "cannot decode image")
-    return int(image.shape[1]), int(image.shape[0])
-
-
-def _video_props(path: Path) -> tuple[int, int, int, float]:
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise SequenceFormatError(path, "cannot open video")
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-        height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
-    finally:
-        cap.release()
-    if n <= 0 or width <= 0 or height <= 0:
-        raise SequenceFormatError(path, "video reports no frames or no size")
-    return n, width, height, fps
-
-
-def _uniform_timestamps(n: int, fps: float) -> npt.NDArray[np.int64]:
-    return np.round(np.arange(n) * (1e6 / fps)).astype(np.int64)
-
-
-def _match_lengths(path: Path, n_frames: int, boxes: FloatArray) -> FloatArray:
-    if boxes.shape[0] != n_frames:
-        raise SequenceFormatError(
-            path, f"{boxes.shape[0]} ground-truth boxes for {n_frames} frames"
-        )
-    return boxes
-
-
-def _read_canonical(path: Path) -> Sequence:
-    meta_path = path / "meta.json"
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise SequenceFormatError(meta_path, f"cannot parse meta.json: {exc}") from exc
-    if not isinstance(meta, dict) or meta.get("format") != CANONICAL_FORMAT:
-        raise SequenceFormatError(meta_path, f"not a {CANONICAL_FORMAT} sequence")
-    try:
-        width, height = int(meta["width"]), int(meta["height"])
-        modality = Modality(meta.get("modality", "rgb"))
-        fps = float(meta.get("fps", 30.0))
-    except (KeyError, ValueError, TypeError) as exc:
-        raise SequenceFormatError(meta_path, f"bad or missing field: {exc}") from exc
-    frames_dir = path / "frames"
-    frame_files: tuple[Path, ...] = ()
-    video = next((path / f"video{s}" for s in VIDEO_SUFFIXES if (path / f"video{s}").exists()), None)
-    if frames_dir.is_dir():
-        frame_files = _image_files(frames_dir)
-        n = len(frame_files)
-    elif video is not None:
-        n = _video_props(video)[0]
-    else:
-        raise SequenceFormatError(path, "no frames/ directory and no video file")
-    ts_path = path / "timestamps.txt"
-    timestamps = _read_ints(ts_path) if ts_path.exists() else _uniform_timestamps(n, fps)
-    if timestamps.shape[0] != n:
-        raise SequenceFormatError(ts_path, f"{timestamps.shape[0]} timestamps for {n} frames")
-    if n > 1 and np.any(np.diff(timestamps) <= 0):
-        raise SequenceFormatError(ts_path, "timestamps must increase strictly")
-    gt_path = path / "groundtruth.txt"
-    gt = read_boxes(gt_path) if gt_path.exists() else np.full((n, 4), np.nan)
-    gt = _match_lengths(gt_path, n, gt)
-    vis_path = path / "visible.txt"
-    visible = _present(gt) if not vis_path.exists() else np.asarray(_read_ints(vis_path) != 0)
-    if visible.shape[0] != n:
-        raise SequenceFormatError(vis_path, f"{visible.shape[0]} flags for {n} frames")
-    ned_path = path / "target_ned.txt"
-    target_ned = np.loadtxt(ned_path, delimiter=",", ndmin=2) if ned_path.exists() else None
-    events_file = path / "events.h5" if (path / "events.h5").exists() else None
-    sensor = meta.get("event_sensor")
-    cam = meta.get("camera")
-    return Sequence(
-        name=str(meta.get("name", path.name)), path=path, layout="canonical",
-        width=width, height=height, modality=modality, fps=fps,
-        timestamps_us=timestamps, groundtruth=gt, visible=visible,
-        frame_files=frame_files, video_file=None if frame_files else video,
-        events_file=events_file,
-        event_sensor=(int(sensor["width"]), int(sensor["height"])) if sensor else None,
-        camera=_intrinsics(meta_path, cam, width, height) if cam else None,
-        info=dict(meta.get("info", {})), target_ned=target_ned,
-    )
-
-
-def _intrinsics(meta_path: Path, cam: Any, width: int, height: int) -> Intrinsics:
-    try:
-        return Intrinsics(float(cam["fx"]), float(cam["fy"]), float(cam["cx"]), float(cam["cy"]),
-                          width, height)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SequenceFormatError(meta_path, f"bad camera {cam!r}: {exc}") from exc
-
-
-def _frames_sequence(
-    path: Path, name: str, layout: str, frame_files: tuple[Path, ...], gt: FloatArray,
-    gt_path: Path, *, visible: npt.NDArray[np.bool_] | None = None, fps: float = 30.0,
-    events_file: Path | None = None, modality: Modality | None = None,
-) -> Sequence:
-    if not frame_files:
-        raise SequenceFormatError(path, "no image frames found")
-    gt = _match_lengths(gt_path, len(frame_files), gt)
-    width, height = _image_size(frame_files[0])
-    if modality is None:
-        modality = _guess_modality(frame_files[0])
-    return Sequence(
-        name=name, path=path, layout=layout, width=width, height=height, modality=modality,
-        fps=fps, timestamps_us=_uniform_timestamps(len(frame_files), fps), groundtruth=gt,
-        visible=visible if visible is not None else _present(gt),
-        frame_files=frame_files, events_file=events_file,
-    )
-
-
-def _guess_modality(image_path: Path) -> Modality:
-    image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.ndim == 2:
-        return Modality.GRAY
-    b, g, r = image[..., 0].astype(np.int16), image[..., 1].astype(np.int16), image[..., 2]
-    same = np.abs(b - g).max() <= 2 and np.abs(g - r.astype(np.int16)).max() <= 2
-    return Modality.GRAY if same else Modality.RGB
-
-
-def _read_otb(path: Path) -> Sequence:
-    gt_path = path / "groundtruth_rect.txt"
-    gt = read_boxes(gt_path, one_based=True)
-    return _frames_sequence(path, path.name, "otb", _image_files(path / "img"), gt, gt_path)
-
-
-def _uav123_anno(path: Path) -> Path | None:
-    for cand in (
-        path.parent / f"{path.name}.txt",
-        path.parent.parent.parent / "anno" / path.parent.name / f"{path.name}.txt",
-        path.parent.parent / "anno" / f"{path.name}.txt",
-    ):
-        if cand.is_file():
-            return cand
-    return None
-
-
-def _read_uav123(path: Path, anno: Path) -> Sequence:
-    gt = read_boxes(anno, one_based=True)
-    return _frames_sequence(path, path.name, "uav123", _image_files(path), gt, anno)
-
-
-def _read_visevent(path: Path) -> Sequence:
-    gt_path = path / "groundtruth.txt"
-    gt = read_boxes(gt_path)
-    absent_path = path / "absent_label.txt"
-    visible = None
-    if absent_path.exists():
-        flags = _read_ints(absent_path)
-        visible = flags != 0  # VisEvent: 1 = target present in the frame
-    events_file = next(
-        (p for p in sorted(path.iterdir()) if p.suffix.lower() in EVENT_SUFFIXES), None
-    )
-    return _frames_sequence(
-        path, path.name, "visevent", _image_files(path / "vis_imgs"), gt, gt_path,
-        visible=visible, events_file=events_file,
-    )
-
-
-def _read_antiuav_video(video: Path) -> Sequence:
-    n, width, height, fps = _video_props(video)
-    json_label = video.with_name(f"{video.stem}_label.json")
-    txt_label = video.with_suffix(".txt")
-    if json_label.exists():
-        gt, visible = _read_antiuav_json(json_label)
-        gt_path = json_label
-    elif txt_label.exists():
-        gt = read_boxes(txt_label)
-        visible = _present(gt)
-        gt_path = txt_label
-    else:
-        raise SequenceFormatError(video, "no ground truth beside the video (N.txt or *_label.json)")
-    gt = _match_lengths(gt_path, n, gt)
-    name = video.stem if video.stem not in ("IR", "RGB") else f"{video.parent.name}_{video.stem}"
-    return Sequence(
-        name=name, path=video, layout="antiuav", width=width, height=height,
-        modality=Modality.IR, fps=fps, timestamps_us=_uniform_timestamps(n, fps),
-        groundtruth=gt, visible=visible, video_file=video,
-    )
-
-
-def _read_antiuav_json(path: Path) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
-    try:
-        label = json.loads(path.read_text(encoding="utf-8"))
-        exist = np.asarray(label["exist"], dtype=bool)
-        rects = label["gt_rect"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise SequenceFormatError(path, f"bad Anti-UAV label: {exc}") from exc
-    gt = np.full((len(rects), 4), np.nan)
-    for i, rect in enumerate(rects):
-        if isinstance(rect, list) and len(rect) == 4 and exist[i] and rect[2] > 0 and rect[3] > 0:
-            gt[i] = rect
-    return gt, exist & _present(gt)
-
 
 def open_sequence(path: str | Path) -> Sequence:
     """Open one sequence in any supported layout (detected from its files)."""
@@ -437,20 +69,20 @@ def open_sequence(path: str | Path) -> Sequence:
         raise SequenceFormatError(p, "no such file or directory")
     if p.is_file():
         if p.suffix.lower() in VIDEO_SUFFIXES:
-            return _read_antiuav_video(p)
+            return read_antiuav_video(p)
         raise SequenceFormatError(p, "a sequence is a directory or an Anti-UAV video file")
     if (p / "meta.json").exists():
-        return _read_canonical(p)
+        return read_canonical(p)
     if (p / "img").is_dir() and (p / "groundtruth_rect.txt").exists():
-        return _read_otb(p)
+        return read_otb(p)
     if (p / "vis_imgs").is_dir() and (p / "groundtruth.txt").exists():
-        return _read_visevent(p)
+        return read_visevent(p)
     videos = [v for v in ("IR.mp4", "IR.avi") if (p / v).exists()]
     if videos:
-        return _read_antiuav_video(p / videos[0])
-    anno = _uav123_anno(p)
-    if anno is not None and _image_files(p):
-        return _read_uav123(p, anno)
+        return read_antiuav_video(p / videos[0])
+    anno = find_uav123_annotation(p)
+    if anno is not None and image_files(p):
+        return read_uav123(p, anno)
     raise SequenceFormatError(p, "not a recognised sequence layout (canonical, OTB, UAV123, "
                                  "Anti-UAV, VisEvent)")
 
@@ -519,7 +151,7 @@ def write_sequence(
     if groundtruth is not None:
         if groundtruth.shape != (count, 4):
             raise ValueError(f"groundtruth shape {groundtruth.shape}, expected {(count, 4)}")
-        _write_boxes(out / "groundtruth.txt", groundtruth)
+        write_boxes(out / "groundtruth.txt", groundtruth)
     if visible is not None:
         (out / "visible.txt").write_text(
             "".join(f"{int(bool(v))}\n" for v in visible), encoding="utf-8"

@@ -36,13 +36,17 @@ def norm_error_to_angle_rad(error_norm: float, fov_rad: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class PidGains:
-    """Gains on angle error (rad) → rate (rad/s): kp [1/s], ki [1/s²], kd [1]."""
+    """Gains on angle error (rad) → rate (rad/s): kp [1/s], ki [1/s²], kd [1].
 
-    kp: float = 2.5
-    ki: float = 0.6
-    kd: float = 0.08
+    The defaults are the flight gains (both axes), tuned on the closed-loop scenario's 20 fps loop;
+    the integral may carry up to 0.8 rad/s so that a target circling at ~20-40 deg/s is followed
+    without lag."""
+
+    kp: float = 4.0
+    ki: float = 1.5
+    kd: float = 0.1
     derivative_tau_s: float = 0.05      # low-pass on the derivative of the measurement
-    max_integral_rate_rad_s: float = 0.3  # clamp on ki·∫e (anti-windup, second line)
+    max_integral_rate_rad_s: float = 0.8  # clamp on ki·∫e (anti-windup, second line)
 
     def __post_init__(self) -> None:
         if not (self.kp >= 0 and self.ki >= 0 and self.kd >= 0 and self.derivative_tau_s >= 0
@@ -69,7 +73,7 @@ class GimbalConfig:
     rate_hz: float = 25.0                   # setpoint stream, 20..50 Hz
     yaw: PidGains = field(default_factory=PidGains)
     pitch: PidGains = field(default_factory=PidGains)
-    max_rate_rad_s: float = math.radians(90.0)
+    max_rate_rad_s: float = math.radians(50.0)   # faster swings blur the view and lose the target
     max_accel_rad_s2: float = math.radians(720.0)
     deadband_rad: float = math.radians(0.5)
     anti_windup: bool = True                # conditional integration (tests switch it off to compare)

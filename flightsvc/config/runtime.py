@@ -23,15 +23,17 @@ def component_config(config: Config) -> ComponentConfig:
     from flightsvc.signing import load_signing_key
 
     m, g = config.mavlink, config.gimbal
+    gains = dataclasses.replace(_COMPONENT.gimbal.yaw, kp=g.kp, ki=g.ki, kd=g.kd,
+                                max_integral_rate_rad_s=g.max_integral_rate_rad_s)
     return dataclasses.replace(
         _COMPONENT,
         mavlink_url=m.url, flavour=m.flavour, component_id=m.compid, system_id=m.sysid,
-        tracker=config.tracker.spec, gimbal_rate_hz=g.rate_hz,
-        gains=dataclasses.replace(_COMPONENT.gains, kp=g.kp, ki=g.ki, kd=g.kd,
-                                  max_integral_rate_rad_s=g.max_integral_rate_rad_s),
+        tracker=config.tracker.spec,
+        gimbal=dataclasses.replace(_COMPONENT.gimbal, rate_hz=g.rate_hz, yaw=gains, pitch=gains,
+                                   max_rate_rad_s=math.radians(g.max_rate_deg_s)),
         signing_key=load_signing_key(m.signing_key_file),
         allowed_system_ids=frozenset(m.allow_sysids) if m.allow_sysids else None,
-        release_after_lost_s=g.release_after_lost_s, max_rate_rad_s=math.radians(g.max_rate_deg_s),
+        release_after_lost_s=g.release_after_lost_s,
         health_interval_s=config.health.interval_s,
     )
 

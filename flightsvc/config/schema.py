@@ -106,14 +106,16 @@ class TrackerConfig(_Section, frozen=True):
 
 
 class GimbalConfig(_Section, frozen=True):
-    rate_hz: Annotated[float, msgspec.Meta(ge=20, le=50)] = _COMPONENT.gimbal_rate_hz
+    """Defaults are :class:`mav_bridge.GimbalConfig`'s (one source); both axes get the same gains."""
+
+    rate_hz: Annotated[float, msgspec.Meta(ge=20, le=50)] = _COMPONENT.gimbal.rate_hz
     """Setpoint stream rate; 20..50 Hz is what :class:`mav_bridge.gimbal.GimbalConfig` accepts."""
-    kp: NonNegative = _COMPONENT.gains.kp
+    kp: NonNegative = _COMPONENT.gimbal.yaw.kp
     """Proportional gain, rad/s per rad of angle error."""
-    ki: NonNegative = _COMPONENT.gains.ki
-    kd: NonNegative = _COMPONENT.gains.kd
-    max_integral_rate_rad_s: NonNegative = _COMPONENT.gains.max_integral_rate_rad_s
-    max_rate_deg_s: Positive = math.degrees(_COMPONENT.max_rate_rad_s)
+    ki: NonNegative = _COMPONENT.gimbal.yaw.ki
+    kd: NonNegative = _COMPONENT.gimbal.yaw.kd
+    max_integral_rate_rad_s: NonNegative = _COMPONENT.gimbal.yaw.max_integral_rate_rad_s
+    max_rate_deg_s: Positive = math.degrees(_COMPONENT.gimbal.max_rate_rad_s)
     release_after_lost_s: Positive = _COMPONENT.release_after_lost_s
 
 

@@ -33,7 +33,6 @@ from mav_bridge import (
     GeoStateCache,
     GeoStatusInput,
     GeoTracker,
-    GimbalConfig,
     GimbalController,
     GimbalFlavour,
     GimbalState,
@@ -151,10 +150,9 @@ class Actuator:
         self.component = CameraComponent(CameraConfig(
             component_id=config.component_id, system_id=config.system_id, resolution_h_px=k.width,
             resolution_v_px=k.height, gimbal_device_id=1, allowed_system_ids=config.allowed_system_ids))
-        self.gimbal = GimbalController(GimbalConfig(
-            component_id=config.component_id, system_id=config.system_id, flavour=config.flavour,
-            hfov_rad=k.hfov_rad, vfov_rad=k.vfov_rad, rate_hz=config.gimbal_rate_hz, yaw=config.gains,
-            pitch=config.gains, max_rate_rad_s=config.max_rate_rad_s))
+        self.gimbal = GimbalController(dataclasses.replace(
+            config.gimbal, component_id=config.component_id, system_id=config.system_id,
+            flavour=config.flavour, hfov_rad=k.hfov_rad, vfov_rad=k.vfov_rad))
         self.shadow = (CameraComponent(CameraConfig(component_id=config.component_id,
                                                     resolution_h_px=k.width, resolution_v_px=k.height))
                        if shadow else None)

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from mav_bridge import GimbalFlavour, PidGains
+from mav_bridge import GimbalConfig, GimbalFlavour
 
 __all__ = ["DEFAULT_TRACKER", "ComponentConfig"]
 
@@ -24,14 +23,12 @@ class ComponentConfig:
     system_id: int | None = None               # None: learned from the autopilot's heartbeat
     tracker: str = DEFAULT_TRACKER
     """The project's best measured tracker (``fusion``); ``csrt`` and ``kcf`` are OpenCV baselines."""
-    gimbal_rate_hz: float = 25.0
+    gimbal: GimbalConfig = field(default_factory=GimbalConfig)
+    """Gimbal control: rate, PID gains, slew limit, gain schedule (defaults in :mod:`mav_bridge`);
+    the ids, flavour and field of view are filled in from this config and the camera."""
     gimbal_status_interval_us: int = 20_000    # asked of the autopilot (50 Hz) for rendering/geo
     terrain_alt_amsl_m: float | None = None    # None: home altitude from GLOBAL_POSITION_INT
     tick_s: float = 0.01
-    gains: PidGains = field(default_factory=lambda: PidGains(kp=4.0, ki=1.5, kd=0.1,
-                                                             max_integral_rate_rad_s=0.8))
-    """Gimbal PID on angle error, both axes (tuned on the closed-loop scenario's 20 fps loop). The
-    integral may carry up to 0.8 rad/s so a target circling at ~20-40 deg/s is followed without lag."""
     signing_key: bytes | None = field(default=None, repr=False)
     """MAVLink 2 signing key (32 bytes): sign everything we send, refuse unsigned/badly signed input."""
     allowed_system_ids: frozenset[int] | None = None
@@ -42,8 +39,6 @@ class ComponentConfig:
     """Send LANDING_TARGET angles (precision landing on the tracked target); off by default."""
     release_after_lost_s: float = 3.0
     """Hand gimbal control back when the target has been lost this long."""
-    max_rate_rad_s: float = math.radians(50.0)
-    """Slew limit: faster swings blur the view and move the target too far between frames."""
     gimbal_control: bool = True
     """Take and steer the gimbal while tracking (a replay turns it off: its video is recorded)."""
     history_frames: int = 36_000

@@ -24,7 +24,7 @@ from flightsvc.config import (
 from flightsvc.mqtt import MqttConfig as MqttClientConfig
 from flightsvc.service import ComponentConfig
 from flightsvc.trackers import make_tracker, preset_config
-from mav_bridge.gimbal import GimbalFlavour
+from mav_bridge.gimbal import GimbalConfig, GimbalFlavour
 from perception.tracking.fusion import FusionTracker
 
 FULL = """
@@ -202,7 +202,7 @@ def test_component_config_takes_the_values() -> None:
                                      "gimbal.kp": "2.0", "gimbal.max_rate_deg_s": "90"})
     comp = component_config(cfg)
     assert comp.component_id == 102 and comp.allowed_system_ids == frozenset({4})
-    assert comp.gains.kp == 2.0 and abs(comp.max_rate_rad_s - 1.5707963) < 1e-6
+    assert comp.gimbal.yaw.kp == 2.0 and abs(comp.gimbal.max_rate_rad_s - 1.5707963) < 1e-6
     assert comp.tracker == "fusion" and comp.flavour is None
 
 
@@ -295,19 +295,19 @@ def test_mavlink_gimbal_health_reach_the_component(tmp_path: Path) -> None:
     assert (comp.mavlink_url, comp.flavour, comp.system_id, comp.component_id) == (
         "tcpout://10.0.0.2:5760", GimbalFlavour.ARDUPILOT, 4, 103)
     assert comp.signing_key == bytes.fromhex("cd" * 32) and comp.allowed_system_ids == frozenset({250})
-    assert comp.gimbal_rate_hz == 30.0 and comp.release_after_lost_s == 4.5
-    g = comp.gains
+    assert comp.gimbal.rate_hz == 30.0 and comp.release_after_lost_s == 4.5
+    g = comp.gimbal.yaw
     assert (g.kp, g.ki, g.kd, g.max_integral_rate_rad_s) == (2.0, 1.0, 0.3, 0.5)
-    assert comp.gains.derivative_tau_s == ComponentConfig().gains.derivative_tau_s
-    assert math.isclose(comp.max_rate_rad_s, math.radians(90)) and comp.health_interval_s == 0.5
+    assert comp.gimbal.pitch == g
+    assert g.derivative_tau_s == ComponentConfig().gimbal.yaw.derivative_tau_s
+    assert math.isclose(comp.gimbal.max_rate_rad_s, math.radians(90)) and comp.health_interval_s == 0.5
 
 
 def test_defaults_are_the_consumers() -> None:
     """One source for every default: the config's defaults build the consumers' defaults."""
     comp, default = component_config(Config()), ComponentConfig()
     assert comp.mavlink_url == default.mavlink_url and comp.component_id == default.component_id
-    assert comp.gains == default.gains and comp.gimbal_rate_hz == default.gimbal_rate_hz
-    assert comp.max_rate_rad_s == default.max_rate_rad_s
+    assert comp.gimbal == default.gimbal == GimbalConfig()  # mav_bridge's defaults, untouched
     assert comp.release_after_lost_s == default.release_after_lost_s
     assert comp.health_interval_s == default.health_interval_s
     assert Config().mqtt.vehicle == MqttClientConfig().vehicle

@@ -326,8 +326,9 @@ def settle_metrics(trace: list[tuple[float, float, float]], axis: int, band: flo
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_pid_settles_quarter_width_step(flavour: str) -> None:
     """25 % width (and 15 % height) step; gimbal: 40 ms delay, 80 ms lag, 2 rad/s limit; 30 fps.
-    Measured with the default gains (kp 2.5, ki 0.6, kd 0.08): yaw settles into ±5 % in 0.50 s with
-    2.5 % overshoot, pitch in 0.40 s with 0.3 % overshoot (identical for both flavours)."""
+    Measured with the default (flight) gains kp 4, ki 1.5, kd 0.1: yaw settles into ±5 % in 0.37 s
+    with 7.8 % overshoot, pitch in 0.27 s with 11.4 % overshoot (identical for both flavours; the
+    earlier bench gains kp 2.5, ki 0.6, kd 0.08 gave 0.50 s / 2.5 % and 0.40 s / 0.3 %)."""
     trace = closed_loop(flavour, 0.25, 0.15)
     settle_x, over_x = settle_metrics(trace, 1)
     settle_y, over_y = settle_metrics(trace, 2)
@@ -434,14 +435,18 @@ def test_fast_updates_of_a_big_box_leave_the_rate_alone() -> None:
         return out
 
     free = yaw_rates(None)  # no box size given: only max_rate limits
-    assert max(free) > math.radians(80)
+    assert max(free) == pytest.approx(GimbalConfig().max_rate_rad_s, rel=1e-6)
     big = yaw_rates((0.3, 0.3))
     # the first step knows no interval yet and plans for input_timeout_us (0.3 s): half a 0.3 box
     assert big[0] == pytest.approx(math.atan(2 * 0.15 * math.tan(HFOV / 2)) / 0.3, rel=1e-6)
     assert big[0] < free[0]
     assert big[3:] == free[3:]  # a big box at 25 Hz: from then on the cap does not bind
-    # a small one: it does, from the 2nd step on (once the update interval is known)
-    assert max(yaw_rates((0.02, 0.02))[1:]) < 0.5 * max(free)
+    # a small one: it does, from the 2nd step on (once the update interval is known): half of the
+    # min_search_norm floor (0.05 of the image) per 40 ms update
+    small = yaw_rates((0.02, 0.02))
+    cap = math.atan(2 * 0.025 * math.tan(HFOV / 2)) / 0.04
+    assert cap < max(free)
+    assert small[2:] == pytest.approx([cap] * len(small[2:]), rel=1e-6)
 
 
 def test_rate_cap_settings_are_validated() -> None:

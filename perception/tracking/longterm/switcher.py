@@ -1,0 +1,90 @@
+"""The switcher (seed C §3.3): after N consecutive low-confidence frames the re-detector runs.
+
+Pure and deterministic: the state is a frozen :class:`SwitcherState` and :func:`advance` returns
+the next one; nothing else is kept.
+
+A frame is *low* when any of its :class:`Evidence` is below :class:`SwitcherConfig`'s threshold
+or not finite (NaN counts as low), or when the local tracker reported no box. The local tracker's
+PSR is optional (``None``: the tracker exposes none, e.g. OpenCV's wrappers); a ``None`` PSR is
+not checked, a NaN one is low.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["Evidence", "SwitcherConfig", "SwitcherState", "advance", "is_low"]
+
+
+def _check_finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+
+
+@dataclass(frozen=True, slots=True)
+class Evidence:
+    """What one frame says about the local tracker's box.
+
+    ``score``: the local tracker's own confidence (``TrackResult.score``: the DCF response peak for
+    the fusion tracker, 1 / 0 found flags for OpenCV's). ``psr``: its peak-to-sidelobe ratio when
+    it reports one (``None`` otherwise). ``similarity``: the verifier's appearance score of the box
+    against the stored reliable samples (NCC, -1..1 for :class:`~perception.tracking.longterm.
+    redetect.NCCVerifier`). ``has_box``: the local tracker reported a box at all.
+    """
+
+    score: float
+    psr: float | None
+    similarity: float
+    has_box: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class SwitcherConfig:
+    """Switcher thresholds. ``patience`` = seed C's "five continuous frames"."""
+
+    patience: int = 5
+    """Consecutive low frames after which the tracker is *uncertain* (re-detection runs)."""
+    min_score: float = 0.1
+    """A local score below this is low (fusion: its own COASTING gate is ``min_peak`` 0.15)."""
+    min_psr: float = 3.0
+    """A PSR below this is low (when the tracker reports one)."""
+    min_similarity: float = 0.45
+    """A verifier similarity below this is low."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 1:
+            raise ValueError(f"patience must be an int >= 1, got {self.patience!r}")
+        _check_finite("min_score", self.min_score)
+        _check_finite("min_psr", self.min_psr)
+        _check_finite("min_similarity", self.min_similarity)
+
+
+@dataclass(frozen=True, slots=True)
+class SwitcherState:
+    """``low_run``: consecutive low frames so far; ``uncertain``: ``low_run >= patience``."""
+
+    low_run: int = 0
+    uncertain: bool = False
+
+
+def _below(value: float, threshold: float) -> bool:
+    """``value < threshold``, and true for NaN (``not value >= threshold``)."""
+    return not value >= threshold
+
+
+def is_low(evidence: Evidence, config: SwitcherConfig) -> bool:
+    """Whether ``evidence`` is a low-confidence frame (module docstring)."""
+    if not evidence.has_box:
+        return True
+    if _below(evidence.score, config.min_score) or _below(evidence.similarity, config.min_similarity):
+        return True
+    return evidence.psr is not None and _below(evidence.psr, config.min_psr)
+
+
+def advance(state: SwitcherState, evidence: Evidence, config: SwitcherConfig) -> SwitcherState:
+    """The state after one more frame: a confident frame resets the run, a low one extends it."""
+    if not is_low(evidence, config):
+        return SwitcherState()
+    run = state.low_run + 1
+    return SwitcherState(low_run=run, uncertain=run >= config.patience)

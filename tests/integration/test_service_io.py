@@ -61,6 +61,9 @@ class _Seen:
     health: list[dict[str, Any]] = field(default_factory=list)
     tracks_after_restart: list[dict[str, Any]] = field(default_factory=list)
     down: dict[str, int] = field(default_factory=dict)   # growth while the broker was down
+    up: dict[str, int] = field(default_factory=dict)     # growth over as long with the broker up
+    up_s: float = 0.0
+    down_s: float = 0.0
     connected_while_down: bool = True
     stop_t_us: int = 0     # frames' clock: first frame after the MQTT stop
     retrack_t_us: int = 0  # frames' clock: first frame tracking again after the MQTT track
@@ -97,12 +100,18 @@ def _during(broker: MosquittoBroker, seen: _Seen, flavour: Flavour) -> DuringFli
         # 1. broker up: track messages and health, as a ground station would subscribe
         async with aiomqtt.Client(broker.host, broker.port) as sub:
             await sub.subscribe(f"flightsvc/{VEHICLE}/#")
+            t_up, before_up = time.monotonic(), _counts(svc, runner, setpoint)
             await _collect(sub, seen, LISTEN_S)
+            after_up = _counts(svc, runner, setpoint)
+            seen.up_s = time.monotonic() - t_up
+            seen.up = {k: after_up[k] - before_up[k] for k in before_up}
         # 2. broker killed: frames, tracking status and gimbal commands keep flowing
         before = _counts(svc, runner, setpoint)
+        t_down = time.monotonic()
         await asyncio.to_thread(broker.kill)
         await asyncio.sleep(DOWN_S)
         after = _counts(svc, runner, setpoint)
+        seen.down_s = time.monotonic() - t_down
         seen.down = {k: after[k] - before[k] for k in before}
         stats = svc.mqtt_stats
         seen.connected_while_down = stats is not None and stats.connected
@@ -223,9 +232,11 @@ def test_end_to_end_gcs_track_mqtt_broker_outage_recording(flavour: Flavour, tmp
     assert np.all((gaps > 0.7) & (gaps < 1.4)), gaps
     # 6. broker down: frames, tracking status and gimbal commands kept flowing
     assert not seen.connected_while_down
-    assert seen.down["frames"] >= 0.5 * 20 * DOWN_S, seen.down
-    assert seen.down["status"] >= 0.5 * 2 * DOWN_S, seen.down
-    assert seen.down["setpoints"] >= 0.5 * 25 * DOWN_S, seen.down
+    # at no less than half the rates of the same flight with the broker up (a loaded machine slows
+    # both alike; a pipeline that waits on the broker would stall)
+    for k in ("frames", "status", "setpoints"):
+        assert seen.up[k] > 0 and seen.down[k] > 0, (seen.up, seen.down)
+        assert seen.down[k] / seen.down_s >= 0.5 * seen.up[k] / seen.up_s, (k, seen.up, seen.down)
     # ... and publishing resumed after the restart, over a new connection
     assert any(t["state"] == "tracking" for t in seen.tracks_after_restart)
     st = result.mqtt

@@ -20,42 +20,25 @@ Autopilot rules common to both flavours (reference/MAVLINK.md §1.6, §2, §3):
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sim.camera import GimbalAttitude, VehiclePose
-from sim.mock_autopilot._config import Flavour, MockAutopilotConfig
+from sim.mock_autopilot._config import MockAutopilotConfig
 from sim.mock_autopilot._gcs import GcsRole
 from sim.mock_autopilot._gimbal import GimbalManager
 from sim.mock_autopilot._mav import MavMsg, MavResult, Outgoing, mav
 from sim.mock_autopilot._recorder import Direction, Recorder
+from sim.mock_autopilot._streams import Stream, autopilot_version, gimbal_heartbeat, vehicle_heartbeat
 from sim.mock_autopilot._vehicle import VehicleSim, VehicleState
 
 __all__ = ["MockAutopilot", "MockStats"]
-
-logger = logging.getLogger(__name__)
-
-_DEFAULT_STREAM_US = 1_000_000     # SET_MESSAGE_INTERVAL p2 = 0 for a stream configured off
-_MIN_STREAM_US = 1_000             # faster than 1 kHz is refused
-_AP_VERSION = (4 << 24) | (6 << 16) | (0 << 8) | 255     # 4.6.0 official
-_PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255   # 1.16.0 official
 
 # message ids
 _SYSTEM_TIME, _ATTITUDE, _GLOBAL_POSITION_INT = 2, 30, 33
 _AUTOPILOT_VERSION, _HOME_POSITION = 148, 242
 _GM_INFORMATION, _GM_STATUS, _GD_INFORMATION, _GD_ATTITUDE_STATUS = 280, 281, 283, 285
-
-
-@dataclass(slots=True)
-class _Stream:
-    msg_id: int
-    source: tuple[int, int]
-    default_interval_us: int | None
-    build: Callable[[int], MavMsg | None]          # t_us since boot → message
-    interval_us: int | None = None
-    next_due_us: int | None = None
 
 
 @dataclass(slots=True)
@@ -87,8 +70,8 @@ class MockAutopilot:
         self.peers: dict[tuple[int, int], MavMsg] = {}    # last HEARTBEAT per (sysid, compid)
         self._boot_us: int | None = None
         self._now_us = 0
-        self._streams: dict[int, _Stream] = {}
-        self._device_streams: dict[int, _Stream] = {}
+        self._streams: dict[int, Stream] = {}
+        self._device_streams: dict[int, Stream] = {}
         self._build_streams()
         self._pending: list[Outgoing] = []
 
@@ -159,7 +142,7 @@ class MockAutopilot:
         self._pending.clear()
         for streams in (self._streams, self._device_streams):
             for stream in streams.values():
-                msg = self._due(stream, now_us)
+                msg = stream.due(now_us, self.time_boot_us(now_us))
                 if msg is not None:
                     out.append(Outgoing(msg, stream.source))
         if self.gcs is not None:
@@ -189,17 +172,6 @@ class MockAutopilot:
         yaw, rate = self._vehicle_yaw(start)
         dev.step_to(now_us, yaw, rate)
 
-    def _due(self, stream: _Stream, now_us: int) -> MavMsg | None:
-        if stream.interval_us is None:
-            return None
-        if stream.next_due_us is None:
-            stream.next_due_us = now_us
-        if now_us < stream.next_due_us:
-            return None
-        nxt = stream.next_due_us + stream.interval_us
-        stream.next_due_us = nxt if nxt > now_us else now_us + stream.interval_us
-        return stream.build(self.time_boot_us(now_us))
-
     def _emit(self, out: list[Outgoing], now_us: int) -> list[Outgoing]:
         for o in out:
             self.recorder.record(now_us, Direction.TX, o.msg, source=o.source)
@@ -220,9 +192,9 @@ class MockAutopilot:
         if not cfg.has_autopilot:
             return
 
-        def add(table: dict[int, _Stream], msg_id: int, source: tuple[int, int], interval: int | None,
+        def add(table: dict[int, Stream], msg_id: int, source: tuple[int, int], interval: int | None,
                 build: Callable[[int], MavMsg | None]) -> None:
-            table[msg_id] = _Stream(msg_id, source, interval, build, interval)
+            table[msg_id] = Stream(msg_id, source, interval, build, interval)
 
         add(self._streams, 0, ap, cfg.heartbeat_interval_us, self._heartbeat)
         v = cfg.vehicle
@@ -245,18 +217,12 @@ class MockAutopilot:
                     self._device_status)
             else:
                 dev = self.device_ids
-                add(self._device_streams, 0, dev, cfg.heartbeat_interval_us, _gimbal_heartbeat)
+                add(self._device_streams, 0, dev, cfg.heartbeat_interval_us, gimbal_heartbeat)
                 add(self._device_streams, _GD_ATTITUDE_STATUS, dev, g.attitude_status_interval_us,
                     self._device_status)
 
     def _heartbeat(self, _t_us: int) -> MavMsg:
-        if self.vehicle is not None:
-            return self.vehicle.heartbeat()
-        ardupilot = self.flavour is Flavour.ARDUPILOT
-        autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA if ardupilot else mav.MAV_AUTOPILOT_PX4
-        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, autopilot,
-                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
-                                             mav.MAV_STATE_STANDBY, 3)
+        return self.vehicle.heartbeat() if self.vehicle is not None else vehicle_heartbeat(self.flavour)
 
     def _timesync_request(self, _t_us: int) -> MavMsg:
         return mav.MAVLink_timesync_message(0, self._now_us * 1000)
@@ -266,15 +232,6 @@ class MockAutopilot:
             return None
         yaw, rate = self._vehicle_yaw(self._now_us)
         return self.gimbal.device_attitude_status(t_us // 1000, yaw, rate)
-
-    def _autopilot_version(self) -> MavMsg:
-        caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
-        if self.gimbal is not None:
-            caps |= mav.MAV_PROTOCOL_CAPABILITY_COMPONENT_IMPLEMENTS_GIMBAL_MANAGER
-        version = _AP_VERSION if self.flavour is Flavour.ARDUPILOT else _PX4_VERSION
-        return mav.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                     0, 0, self.config.system_id)
 
     def _flush_control_change(self) -> list[Outgoing]:
         if self.gimbal is None or not self.gimbal.control_changed:
@@ -338,7 +295,7 @@ class MockAutopilot:
             if status is not None:
                 extra.append(status)
         elif command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and _as_int(p[0]) == _GD_ATTITUDE_STATUS:
-            result = self._set_interval(self._device_streams[_GD_ATTITUDE_STATUS], p[1])
+            result = self._device_streams[_GD_ATTITUDE_STATUS].set_interval(p[1])
         else:
             result = MavResult.UNSUPPORTED
         self.stats.commands += 1
@@ -352,12 +309,12 @@ class MockAutopilot:
             stream = self._find_stream(_as_int(p[0]))
             if stream is None:
                 return MavResult.FAILED, []
-            return self._set_interval(stream, p[1]), []
+            return stream.set_interval(p[1]), []
         if command == mav.MAV_CMD_REQUEST_MESSAGE:
             built = self._one_shot(_as_int(p[0]))
             return (MavResult.FAILED, []) if built is None else (MavResult.ACCEPTED, [built])
         if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return MavResult.ACCEPTED, [self._autopilot_version()]
+            return MavResult.ACCEPTED, [self._version()]
         if gm is not None:
             if command == mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
                 return gm.cmd_configure(p, src), []
@@ -369,39 +326,21 @@ class MockAutopilot:
                 return gm.cmd_mount_configure(p), []
         return MavResult.UNSUPPORTED, []
 
-    def _find_stream(self, msg_id: int | None) -> _Stream | None:
+    def _find_stream(self, msg_id: int | None) -> Stream | None:
         if msg_id is None or msg_id == 0:
             return None
         return self._streams.get(msg_id) or self._device_streams.get(msg_id)
 
-    def _set_interval(self, stream: _Stream, interval: float) -> MavResult:
-        if not math.isfinite(interval):
-            return MavResult.DENIED
-        value = round(interval)
-        if value == -1:
-            stream.interval_us = None
-        elif value == 0:
-            stream.interval_us = stream.default_interval_us or _DEFAULT_STREAM_US
-        elif value >= _MIN_STREAM_US:
-            stream.interval_us = value
-        else:
-            return MavResult.DENIED
-        stream.next_due_us = None
-        logger.debug("stream %d interval -> %s", stream.msg_id, stream.interval_us)
-        return MavResult.ACCEPTED
+    def _version(self) -> MavMsg:
+        return autopilot_version(self.flavour, self.config.system_id, gimbal=self.gimbal is not None)
 
     def _one_shot(self, msg_id: int | None) -> MavMsg | None:
         if msg_id == _AUTOPILOT_VERSION:
-            return self._autopilot_version()
+            return self._version()
         if msg_id == _GD_INFORMATION and self.gimbal is not None:
             return self.gimbal.device_information(self.time_boot_us() // 1000)
         stream = self._find_stream(msg_id)
         return stream.build(self.time_boot_us()) if stream is not None else None
-
-
-def _gimbal_heartbeat(_t_us: int) -> MavMsg:
-    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GIMBAL, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         mav.MAV_STATE_ACTIVE, 3)
 
 
 def _as_int(value: float) -> int | None:

@@ -9,8 +9,9 @@
     events.h5          DSEC layout through DsecH5Writer: buffered, appended and flushed every
                        ``events_flush_interval_ms`` (monotonic clock) and at close
     tracks.txt         tracker box per frame "x,y,w,h" (repr floats, exact) or "nan,nan,nan,nan"
-                       (the predictions format, readable with read_boxes)
-    track_state.txt    "t_us,state,score" per tracker output
+                       (no box, or LOST; the predictions format, readable with read_boxes)
+    track_state.txt    "t_us,state,score" per tracker output (state: idle, tracking, coasting,
+                       lost, redetected)
     track_commands.txt "t_us,rectangle|point,x,y,w,h" or "t_us,stop": each operator command at the
                        frame it took effect on (the tracker started on that frame's observation;
                        a stop is applied before that frame), so a replay re-issues it exactly
@@ -294,13 +295,16 @@ class Recorder:
         self._maybe_flush()
 
     def write_track(self, result: TrackResult | None, *, t_us: int | None = None) -> None:
-        """One tracker output per frame (``None``: no tracker running → IDLE, no box)."""
+        """One tracker output per frame (``None``: no tracker running → IDLE, no box). A LOST
+        output's box line is ``nan,nan,nan,nan`` (the predictions format's absent target)."""
         self._require_open()
         if result is None:
             t = t_us if t_us is not None else (self._last_t or 0)
             box, state, score = None, TrackState.IDLE, float("nan")
         else:
             t, box, state, score = result.t_us, result.box, result.state, result.score
+            if state is TrackState.LOST:
+                box = None
         self._files["tracks"].write((_box_text(box) + "\n").encode())
         self._files["state"].write(f"{int(t)},{state.value},{float(score)!r}\n".encode())
         self.n_tracks += 1

@@ -26,6 +26,10 @@ from mav_bridge.messages import (
 if TYPE_CHECKING:
     from mav_bridge.camera import CameraConfig
 
+_NOT_TRACKING = frozenset({TrackState.IDLE, TrackState.LOST})
+"""States reported as CAMERA_TRACKING_STATUS_FLAGS_IDLE with no target data: no command, or a
+command whose target is out of view (the component keeps the command; see TrackState.LOST)."""
+
 
 @dataclass(slots=True)
 class Stream:
@@ -100,7 +104,7 @@ def camera_information_of(cfg: CameraConfig, *, time_boot_ms: int) -> MavMessage
 def image_status(track: TrackStatusInput | None) -> MavMessage:
     """CAMERA_TRACKING_IMAGE_STATUS for the latest tracker state (``None``: none yet, idle)."""
     t = track
-    if t is None or t.state is TrackState.IDLE:
+    if t is None or t.state in _NOT_TRACKING:
         return no_target(TrackingStatusFlags.IDLE)
     if t.state is TrackState.ERROR:
         return no_target(TrackingStatusFlags.ERROR)
@@ -128,7 +132,7 @@ def geo_status(track: TrackStatusInput | None, geo: GeoStatusInput | None) -> Ma
     if g is None:
         return None
     t = track
-    if t is None or t.state is TrackState.IDLE:
+    if t is None or t.state in _NOT_TRACKING:
         flags = TrackingStatusFlags.IDLE
     elif t.state is TrackState.ERROR:
         flags = TrackingStatusFlags.ERROR

@@ -16,11 +16,18 @@ from mav_bridge.messages import TrackingMode
 
 
 class TrackState(enum.Enum):
-    """Tracker state as the camera component reports it (the application maps its own states)."""
+    """Tracker state as the camera component reports it (the application maps its own states).
+
+    ``LOST``: a track command is still in effect (it holds until STOP_TRACKING) but the target is
+    not in view and the tracker searches for it; reported as ``tracking_status`` IDLE ("camera is
+    not tracking") with no target data, which a ground station shows as no box (QGroundControl
+    clears its rectangle on IDLE). ``ERROR`` is for a tracker that failed, not for a target that
+    left the view."""
 
     IDLE = "idle"
     ACTIVE = "active"
     COASTING = "coasting"  # predicted through occlusion → CAMERA_TRACKING_STATUS_FLAGS_COASTING
+    LOST = "lost"          # engaged, no target: IDLE flags, mode NONE, no target data
     ERROR = "error"
 
 

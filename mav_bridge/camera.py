@@ -25,6 +25,10 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
   Accepted commands surface as typed requests (:meth:`drain_requests`); the tracker's state comes
   back through :meth:`update_track`, and a fresh result goes out on its stream at the next
   :meth:`poll` (token bucket: the requested rate kept, see ``stream_burst``).
+* Tracker state → CAMERA_TRACKING_IMAGE_STATUS ``tracking_status``: ACTIVE → ACTIVE with the
+  rectangle (or point) and ``target_data`` IN_STATUS; COASTING → the COASTING flag with the held
+  box; LOST (a command in effect, the target out of view) and IDLE → IDLE, mode NONE,
+  ``target_data`` 0, NaN geometry; ERROR (the tracker failed) → ERROR, no target data.
 * A retransmission (same sender, command and params, higher ``confirmation``, within
   ``duplicate_window_us``) is ACKed again with the first result and not re-executed.
 

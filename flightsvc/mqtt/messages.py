@@ -10,7 +10,7 @@ from typing import Any, Final
 
 from mav_bridge.camera import GeoStatusInput
 from perception.boxes import clip_px, px_to_norm
-from perception.types import TrackResult
+from perception.types import TrackResult, TrackState
 
 __all__ = ["SCHEMA_VERSION", "encode_health", "encode_track"]
 
@@ -31,13 +31,15 @@ def encode_track(result: TrackResult, width: int, height: int,
     """One tracker output → the version-1 track payload (see :mod:`flightsvc.mqtt`).
 
     ``width``/``height`` are the image size the box is in (for ``box_norm``); ``ValueError``
-    when they are not positive.
+    when they are not positive. A ``"lost"`` message never carries a box: ``box_px`` and
+    ``box_norm`` are ``null`` for it, even where a tracker sent one with its LOST.
     """
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     # Clipped to the image, as the MAVLink tracking status reports it: a tracker's box may reach
     # past the edge while the target leaves the view, and box_norm is documented as 0..1.
-    box = clip_px(result.box, width, height) if result.box is not None else None
+    raw = None if result.state is TrackState.LOST else result.box
+    box = clip_px(raw, width, height) if raw is not None else None
     msg: dict[str, object] = {
         "v": SCHEMA_VERSION,
         "t_us": int(result.t_us),

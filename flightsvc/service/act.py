@@ -62,6 +62,9 @@ log = logging.getLogger("flightsvc.service")
 
 GIMBAL_DEVICE_ATTITUDE_STATUS_ID = 285
 
+_STEERING = frozenset({TrackState.TRACKING, TrackState.REDETECTED})
+"""Tracker states whose box steers the gimbal and is reported ACTIVE."""
+
 
 def operator_commands(requests: list[OperatorRequest], width: int, height: int, *,
                       default_radius: float,
@@ -165,6 +168,9 @@ class Actuator:
         self._telemetry_in: collections.deque[tuple[int, MavMessage]] = collections.deque(maxlen=4096)
         """Received since the last frame was taken: (frames'-clock time, message)."""
         self._lost_since_us: int | None = None
+        """When the current loss began (our clock); ``None`` while a target is in view."""
+        self._released_on_loss = False
+        """The gimbal was released because the target stayed lost: a re-acquisition takes it back."""
         self.last_geo: GeoStatusInput | None = None
         self.point_mode = False
 
@@ -243,16 +249,26 @@ class Actuator:
         self.point_mode = point
         self.out.frame_result(None)
         self.geo_tracker.reset()
+        self._lost_since_us, self._released_on_loss = None, False
         self.component.update_track(self._track_status(now_us, MavTrackState.ACTIVE, box))
         self.out.send_gimbal(self.gimbal.start(now_us), self.gimbal)
 
     def track_stopped(self, now_us: int) -> None:
         self.out.frame_result(None)
         self.component.update_track(TrackStatusInput(now_us, MavTrackState.IDLE))
+        self._end_track(now_us)
+
+    def track_failed(self, now_us: int) -> None:
+        """The tracker failed and was given up (nothing to restart it from): ERROR, no target data,
+        the outputs stop and the gimbal is released at once (nothing will re-acquire the target)."""
+        self.out.frame_result(None)
+        self.component.update_track(TrackStatusInput(now_us, MavTrackState.ERROR))
+        self._end_track(now_us)
+
+    def _end_track(self, now_us: int) -> None:
         self.geo_tracker.reset()
-        self.last_geo = None
-        self.component.update_geo(None)
-        self.targets.clear()
+        self._forget_target()
+        self._lost_since_us, self._released_on_loss = None, False
         self.release(now_us)
 
     # ------------------------------------------------------------------ frame results
@@ -261,25 +277,49 @@ class Actuator:
                 origin_ns: int) -> GeoFix | None:
         """Tracker result → tracking status, gimbal step and geolocation; returns the geo fix.
 
+        TRACKING and REDETECTED steer (ACTIVE), COASTING holds the gimbal on its box (the COASTING
+        flag), LOST (or no box) reports no target and stops the outputs (:meth:`_lost`).
         ``now_us`` is our clock (status, gimbal, outputs); ``state_us`` the frames'-clock time the
         vehicle and gimbal state is as of, which is when the frame was taken, ``taken_us``, on our
         clock: geolocation runs on the former (so a replay repeats it exactly), what goes out is
         stamped with the latter. ``origin_ns`` (monotonic) is when the frame arrived."""
-        k = self.model.intrinsics
         box = result.box
         self.out.frame_result(origin_ns)
         if box is None or result.state is TrackState.LOST:
             self._lost(now_us)
             return None
-        self._lost_since_us = None
-        state = MavTrackState.COASTING if result.state is TrackState.COASTING else MavTrackState.ACTIVE
+        steering = result.state in _STEERING
+        self._found(now_us, steering=steering)
+        state = MavTrackState.ACTIVE if steering else MavTrackState.COASTING
+        self.component.update_track(self._track_status(now_us, state, box))
         u = box.x + (box.w - 1) / 2.0
         v = box.y + (box.h - 1) / 2.0
-        self.component.update_track(self._track_status(now_us, state, box))
-        # A coasting box is held, not predicted: steering on it would chase a stale position.
+        self._steer(u, v, box, now_us, steering=steering)
+        return self._geolocate(u, v, box, now_us, state_us, taken_us)
+
+    def _found(self, now_us: int, *, steering: bool) -> None:
+        """A result with a box ends a loss; one that steers takes the gimbal back if the loss had
+        released it (the operator's command still holds)."""
+        self._lost_since_us = None
+        if steering and self._released_on_loss:
+            self._released_on_loss = False
+            if self.config.gimbal_control:
+                log.info("target re-acquired: taking the gimbal again")
+            self.out.send_gimbal(self.gimbal.start(now_us), self.gimbal)
+
+    def _steer(self, u: float, v: float, box: BoxPx, now_us: int, *, steering: bool) -> None:
+        """One gimbal step on the box centre ``(u, v)``. A coasting box is held, not predicted:
+        steering on it would chase a stale position, so it only holds the gimbal."""
+        k = self.model.intrinsics
         self.out.send_gimbal(self.gimbal.step(
-            (u - k.cx) / k.width, (v - k.cy) / k.height, now_us, state is MavTrackState.ACTIVE,
+            (u - k.cx) / k.width, (v - k.cy) / k.height, now_us, steering,
             target_size_norm=(box.w / k.width, box.h / k.height)), self.gimbal)
+
+    def _geolocate(self, u: float, v: float, box: BoxPx, now_us: int, state_us: int,
+                   taken_us: int) -> GeoFix | None:
+        """Geolocation (CAMERA_TRACKING_GEO_STATUS, FOLLOW_TARGET) and LANDING_TARGET angles of
+        the box centre ``(u, v)`` from the vehicle and gimbal state as of ``state_us``."""
+        k = self.model.intrinsics
         terrain = (self.config.terrain_alt_amsl_m if self.config.terrain_alt_amsl_m is not None
                    else self.geo_state.home_alt_amsl_m())
         if terrain is None:
@@ -304,18 +344,32 @@ class Actuator:
         return fix
 
     def _lost(self, now_us: int) -> None:
-        self.component.update_track(TrackStatusInput(now_us, MavTrackState.ERROR))
-        self.component.update_geo(None)
-        self.targets.clear()
+        """The target is out of view (the command still holds; the tracker searches): no target in
+        the tracking status (IDLE, see ``mav_bridge.TrackState.LOST``), no geolocation, no
+        FOLLOW_TARGET / LANDING_TARGET, the gimbal's rates zero at once; after
+        ``release_after_lost_s`` of continuous loss the gimbal is released."""
+        self.component.update_track(TrackStatusInput(now_us, MavTrackState.LOST))
+        self._forget_target()
         if self._lost_since_us is None:
             self._lost_since_us = now_us
+            self.geo_tracker.reset()  # a re-acquired target's velocity from its new fixes only
         if now_us - self._lost_since_us > self.config.release_after_lost_s * 1e6:
-            release = self.gimbal.stop(now_us)  # idempotent: empty once released
-            if release and self.config.gimbal_control:
-                log.info("target lost for %.1f s: releasing the gimbal", self.config.release_after_lost_s)
-            self.out.send_gimbal(release, self.gimbal)
+            self._release_on_loss(now_us)
         else:
             self.out.send_gimbal(self.gimbal.step(math.nan, math.nan, now_us, False), self.gimbal)
+
+    def _release_on_loss(self, now_us: int) -> None:
+        release = self.gimbal.stop(now_us)  # idempotent: empty once released
+        if release and self.config.gimbal_control:
+            log.info("target lost for %.1f s: releasing the gimbal", self.config.release_after_lost_s)
+        self._released_on_loss = True
+        self.out.send_gimbal(release, self.gimbal)
+
+    def _forget_target(self) -> None:
+        """No target position: CAMERA_TRACKING_GEO_STATUS and the target outputs stop."""
+        self.last_geo = None
+        self.component.update_geo(None)
+        self.targets.clear()
 
     def _track_status(self, now_us: int, state: MavTrackState, box: BoxPx) -> TrackStatusInput:
         """CAMERA_TRACKING_IMAGE_STATUS input for ``box`` (clipped, normalised; POINT mode reports

@@ -9,7 +9,12 @@ after a command costs what the others cost.
 
 The pipeline inside the worker: ``enhancer`` (the slot for exposure repair of the search region,
 seed A; none by default) → tracker update. The long-term layer (re-detection, seed C) belongs
-inside the tracker behind the same :class:`~perception.tracking.Tracker` contract.
+inside the tracker behind the same :class:`~perception.tracking.Tracker` contract: it reports
+``LOST`` (no box; a box it sends with it is dropped here) while the target is gone and
+``REDETECTED`` on the frame it finds it again. The last TRACKING or REDETECTED box is the
+*reliable* box a failed tracker restarts from; a LOST result forgets it, so a tracker that fails
+while the target is lost is given up (:attr:`Perceiver.gave_up`) rather than restarted on a box
+from before the loss.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ __all__ = ["Enhancer", "Perceiver"]
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+_RELIABLE = frozenset({TrackState.TRACKING, TrackState.REDETECTED})
+"""States whose box a failed tracker may restart from (the long-term layer verified a REDETECTED box)."""
 
 
 class Enhancer(Protocol):
@@ -65,10 +73,13 @@ class Perceiver:
         self.last: TrackResult | None = None
         self._spare: Future[Tracker] | None = None
         self._reliable_box: BoxPx | None = None
-        """The last box the tracker reported as TRACKING (what a restart starts from)."""
+        """The last box the tracker reported as TRACKING or REDETECTED since it last reported
+        LOST (what a restart starts from; ``None``: nothing to restart from)."""
         self._restart_box: BoxPx | None = None
         self.failures = 0
         """Tracker updates (and restarts) that raised."""
+        self.gave_up = False
+        """The tracker failed with nothing to restart from and was dropped (until the next command)."""
         self._failure_kinds: set[str] = set()
         self.cpu_s = 0.0
         """CPU seconds the worker spent on perception."""
@@ -106,6 +117,7 @@ class Perceiver:
         """Track ``box`` from the next frame on (``None``: stop tracking now)."""
         self.generation += 1
         self._restart_box = None
+        self.gave_up = False
         if box is None:
             self.tracker = None
             self.last = None
@@ -139,27 +151,46 @@ class Perceiver:
                 result = await self._run(self._update, self.tracker, obs)
             except Exception as exc:  # the tracker failed on this frame: coast, restart on the next
                 result = self._failed(obs, exc)
-        if result is not None and result.state is TrackState.TRACKING and result.box is not None:
-            self._reliable_box = result.box
+        result = self._note(result)
         self.last = result
         return result, command
 
+    def _note(self, result: TrackResult | None) -> TrackResult | None:
+        """Keep the reliable box up to date with ``result``; a LOST result loses its box (if the
+        tracker sent one) and the reliable box with it (the target is gone: that box is stale)."""
+        if result is None:
+            return None
+        if result.state is TrackState.LOST:
+            self._reliable_box = None
+            return result if result.box is None else TrackResult(result.t_us, None, result.score,
+                                                                 TrackState.LOST)
+        if result.state in _RELIABLE and result.box is not None:
+            self._reliable_box = result.box
+        return result
+
     def _failed(self, obs: Observation, exc: Exception) -> TrackResult:
-        """A tracker update raised: counted, logged (the traceback once per kind of failure), and the
-        tracker is started afresh on the next frame from the last box it tracked for sure."""
+        """A tracker update raised: counted and logged; the tracker is started afresh on the next
+        frame from the last box it tracked for sure (COASTING on it meanwhile), or, when the target
+        was lost since then, given up (LOST, :attr:`gave_up`): a box from before the loss is stale."""
         self.failures += 1
+        self._restart_box = self._reliable_box
+        self._log_failure(obs, exc, "restarting it on its last reliable box" if self._restart_box
+                          is not None else "the target was lost: nothing to restart from, given up")
+        if self._restart_box is None:
+            self.tracker = None
+            self.gave_up = True
+            return TrackResult(obs.t_us, None, 0.0, TrackState.LOST)
+        return TrackResult(obs.t_us, self._restart_box, 0.0, TrackState.COASTING)
+
+    def _log_failure(self, obs: Observation, exc: Exception, action: str) -> None:
+        """The traceback once per kind of failure, then a debug line each."""
         kind = f"{type(exc).__name__}: {exc}"[:200]
         if kind not in self._failure_kinds:
             self._failure_kinds.add(kind)
-            log.error("tracker %r failed on the frame at %d us; restarting it on its last reliable "
-                      "box", self.tracker_name, obs.t_us, exc_info=exc)
+            log.error("tracker %r failed on the frame at %d us; %s", self.tracker_name, obs.t_us,
+                      action, exc_info=exc)
         else:
             log.debug("tracker %r failed again (%s), %d failures", self.tracker_name, kind, self.failures)
-        self._restart_box = self._reliable_box
-        if self._restart_box is None:  # never tracked for sure: nothing to restart from
-            self.tracker = None
-            return TrackResult(obs.t_us, None, 0.0, TrackState.LOST)
-        return TrackResult(obs.t_us, self._restart_box, 0.0, TrackState.COASTING)
 
     async def _restart(self, obs: Observation, box: BoxPx) -> TrackResult:
         self._restart_box = None
@@ -170,6 +201,7 @@ class Perceiver:
             self.failures += 1
             log.exception("restarting tracker %r failed; target lost", self.tracker_name)
             self.tracker = None
+            self.gave_up = self.generation == generation  # a command since then starts afresh
             return TrackResult(obs.t_us, None, 0.0, TrackState.LOST)
         if self.generation == generation:
             self.tracker = tracker

@@ -30,6 +30,7 @@ from flightsvc.trackers import make_tracker
 from mav_bridge import (
     CameraComponent,
     Codec,
+    GeoFix,
     GeoStatusInput,
     GimbalController,
     LinkKind,
@@ -44,7 +45,7 @@ from mav_bridge.geo import quat_to_euler_zyx
 from mav_bridge.messages import MavMessage, MsgId, as_heartbeat
 from perception.boxes import norm_to_px
 from perception.tracking import Tracker
-from perception.types import BoxPx, Observation, TrackState
+from perception.types import BoxPx, Observation, TrackResult, TrackState
 from pinhole import Intrinsics
 
 if TYPE_CHECKING:
@@ -295,8 +296,7 @@ class FlightService(Lifecycle):
         result, command = await self.perceiver.process(obs)
         now = self._clock()
         with self.stats.timed("act"):
-            fix = (self.act.publish(result, now, state_us, t0, origin_ns)
-                   if result is not None and self.perceiver.tracker is not None else None)
+            fix = self._act_on(result, now, state_us, t0, origin_ns)
             if self._link is not None:
                 self.act.send_due(now)
         g = self.act.geo_state.gimbal()
@@ -319,6 +319,19 @@ class FlightService(Lifecycle):
                                                if fix is not None else None))
         if self._frame_sink is not None:
             await asyncio.to_thread(self._frame_sink, obs.frame, record)
+
+    def _act_on(self, result: TrackResult | None, now: int, state_us: int, t0: int,
+                origin_ns: int) -> GeoFix | None:
+        """The frame's result → the outputs (:meth:`Actuator.publish`); a tracker the perceiver
+        gave up on reports ERROR and hands the gimbal back. Nothing for a result whose tracker a
+        stop replaced while it started (the stop has set the outputs)."""
+        if result is None:
+            return None
+        if self.perceiver.tracker is not None:
+            return self.act.publish(result, now, state_us, t0, origin_ns)
+        if self.perceiver.gave_up:
+            self.act.track_failed(now)
+        return None
 
     async def _rx_loop(self, link: MavlinkTransport) -> None:
         live = self._replay is None  # a replay's vehicle and gimbal are the recorded ones

@@ -1,4 +1,5 @@
-"""Single-target tracking metrics: OTB success/precision, normalised precision, Anti-UAV accuracy.
+"""Single-target tracking metrics: OTB success/precision, normalised precision, Anti-UAV accuracy,
+and the long-term absence metrics (reporting "no target", re-acquisition, false re-acquisition).
 
 Pure numpy, no I/O, inputs are never written to.
 
@@ -52,6 +53,11 @@ Definitions and sources
   (:data:`precision_plot_score`), SP = success AUC (:data:`success_plot_score`). We keep the OTB
   ``<=`` for precision although the paper's prose says "less than".
 * Anti-UAV accuracy: see :func:`antiuav_accuracy`.
+* Absence (long-term tracking; :func:`score_absence`, definitions in :class:`AbsenceScores`):
+  the fraction of GT-absent frames on which the tracker reports no target, the fraction of the
+  target's returns re-acquired (IoU >= 0.3 within 10 frames), and the false re-acquisitions (the
+  tracker reports a box again after reporting none, and it is not on the target: IoU < 0.1).
+  The thresholds follow the long-term issue (seed C's closing criteria); they are arguments.
 """
 
 from __future__ import annotations
@@ -67,12 +73,18 @@ import numpy.typing as npt
 __all__ = [
     "ANTIUAV_PENALTY_EXPONENT",
     "ANTIUAV_PENALTY_WEIGHT",
+    "FALSE_REACQUIRE_IOU",
     "NORM_PRECISION_THRESHOLDS",
     "PRECISION_THRESHOLDS_PX",
+    "REACQUIRE_IOU",
+    "REACQUIRE_WITHIN_FRAMES",
     "SUCCESS_THRESHOLDS",
+    "AbsenceScores",
     "SequenceScores",
+    "absence_rate",
     "antiuav_accuracy",
     "center_errors",
+    "false_reacquisition_frames",
     "iou_matrix",
     "ious",
     "mean_scores",
@@ -83,15 +95,22 @@ __all__ = [
     "precision_at",
     "precision_curve",
     "precision_plot_score",
+    "reacquisition_delays",
+    "reacquisition_events",
+    "reacquisition_rate",
+    "return_frames",
+    "score_absence",
     "score_sequence",
     "success_auc",
     "success_curve",
     "success_plot_score",
     "success_rate",
+    "sum_absence_scores",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
 
 SUCCESS_THRESHOLDS: Final[FloatArray] = np.linspace(0.0, 1.0, 21)
 """IoU thresholds of the OTB success curve: 0, 0.05, ..., 1.0."""
@@ -101,6 +120,12 @@ NORM_PRECISION_THRESHOLDS: Final[FloatArray] = np.linspace(0.0, 0.5, 51)
 """Normalised centre-error thresholds (LaSOT / TrackingNet): 0, 0.01, ..., 0.5."""
 ANTIUAV_PENALTY_WEIGHT: Final[float] = 0.2
 ANTIUAV_PENALTY_EXPONENT: Final[float] = 0.3
+REACQUIRE_IOU: Final[float] = 0.3
+"""IoU at or above which a returned target counts as re-acquired."""
+REACQUIRE_WITHIN_FRAMES: Final[int] = 10
+"""How many frames, from the return frame on, the tracker has to re-acquire the target."""
+FALSE_REACQUIRE_IOU: Final[float] = 0.1
+"""IoU below which a box reported after a gap counts as a false re-acquisition."""
 
 for _arr in (SUCCESS_THRESHOLDS, PRECISION_THRESHOLDS_PX, NORM_PRECISION_THRESHOLDS):
     _arr.flags.writeable = False
@@ -483,4 +508,184 @@ def mean_scores(scores: Sequence[SequenceScores]) -> SequenceScores:
         success_rate=means["success_rate"],
         antiuav_acc=means["antiuav_acc"],
         n_frames=sum(s.n_frames for s in scores),
+    )
+
+
+# --------------------------------------------------------------------------- absence (long-term)
+def _present_from_frame1(gt: FloatArray, visible: npt.ArrayLike | None) -> BoolArray:
+    present = _present(gt, visible)
+    if present.size:
+        present[0] = True  # the init frame is never scored; treating it as present starts no run
+    return present
+
+
+def absence_rate(
+    pred: npt.ArrayLike, gt: npt.ArrayLike, visible: npt.ArrayLike | None = None
+) -> float:
+    """Fraction of GT-absent frames (frame 0 excluded) on which the tracker reported no target.
+
+    A frame is GT-absent as in the OTB metrics (NaN or zero-size GT row, or ``visible`` False);
+    "no target" is an all-NaN prediction row. NaN when the sequence has no absent frame.
+    """
+    p, g = _pair(pred, gt)
+    absent = ~_present_from_frame1(g, visible)
+    n = int(absent.sum())
+    return float((absent & ~_has_box(p)).sum()) / n if n else math.nan
+
+
+def return_frames(gt: npt.ArrayLike, visible: npt.ArrayLike | None = None) -> IntArray:
+    """The target's returns: frames ``t >= 2`` where it is present after an absent frame ``t - 1``.
+
+    Frame 0 (the init frame) neither counts as absent nor as a return, so a return needs at least
+    one absent frame among frames ``1 .. t - 1``.
+    """
+    g = _boxes("gt", gt)
+    present = _present_from_frame1(g, visible)
+    t = np.flatnonzero(present[1:] & ~present[:-1]) + 1
+    return np.asarray(t, dtype=np.int64)
+
+
+def reacquisition_delays(
+    pred: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    visible: npt.ArrayLike | None = None,
+    *,
+    iou_threshold: float = REACQUIRE_IOU,
+    within: int = REACQUIRE_WITHIN_FRAMES,
+) -> IntArray:
+    """For each return (:func:`return_frames`), frames from the return to the first frame with
+    IoU >= ``iou_threshold`` (0: on the return frame itself), or -1 if not re-acquired in time.
+
+    The tracker has the frames ``t .. t + within - 1`` of the return at ``t``, cut short where
+    the target is absent again (that starts the next return) or the sequence ends.
+    """
+    if within < 1:
+        raise ValueError("within must be at least 1 frame")
+    p, g = _pair(pred, gt)
+    present = _present_from_frame1(g, visible)
+    iou_t = _iou_rows(p, g)
+    out: list[int] = []
+    n = p.shape[0]
+    for t in return_frames(g, visible):
+        delay = -1
+        for k in range(int(t), min(int(t) + within, n)):
+            if not present[k]:
+                break
+            if iou_t[k] >= iou_threshold:
+                delay = k - int(t)
+                break
+        out.append(delay)
+    return np.asarray(out, dtype=np.int64)
+
+
+def reacquisition_rate(
+    pred: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    visible: npt.ArrayLike | None = None,
+    *,
+    iou_threshold: float = REACQUIRE_IOU,
+    within: int = REACQUIRE_WITHIN_FRAMES,
+) -> float:
+    """Fraction of the returns re-acquired (:func:`reacquisition_delays` >= 0); NaN if none."""
+    d = reacquisition_delays(pred, gt, visible, iou_threshold=iou_threshold, within=within)
+    return float((d >= 0).mean()) if d.size else math.nan
+
+
+def reacquisition_events(pred: npt.ArrayLike) -> IntArray:
+    """Frames ``t >= 2`` where the tracker reports a box after reporting none at ``t - 1``: its
+    own "lost -> found" moments (frame 0 holds the init box and is no tracker output)."""
+    p = _boxes("pred", pred)
+    has = _has_box(p)
+    t = np.flatnonzero(has[2:] & ~has[1:-1]) + 2
+    return np.asarray(t, dtype=np.int64)
+
+
+def false_reacquisition_frames(
+    pred: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    visible: npt.ArrayLike | None = None,
+    *,
+    iou_threshold: float = FALSE_REACQUIRE_IOU,
+) -> IntArray:
+    """The :func:`reacquisition_events` whose box misses the target: IoU < ``iou_threshold``
+    with the GT, or any box while the target is absent (a jump to a distractor or to clutter)."""
+    p, g = _pair(pred, gt)
+    events = reacquisition_events(p)
+    present = _present(g, visible)
+    iou_t = _iou_rows(p, g)
+    false = ~present[events] | (iou_t[events] < iou_threshold)
+    return np.asarray(events[false], dtype=np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class AbsenceScores:
+    """Long-term behaviour of one tracker on one sequence (or, from :func:`sum_absence_scores`,
+    pooled over several): counts, and rates derived from them.
+
+    * ``absent_frames``: GT-absent frames (frame 0 excluded); ``absent_no_box``: of those, the
+      frames where the tracker reported no target. ``absence_rate`` = their ratio.
+    * ``returns``: frames where the target is present again after >= 1 absent frame;
+      ``reacquired``: returns with a prediction of IoU >= 0.3 within 10 frames (from the return
+      frame on, cut at the next absence). ``reacquisition_rate`` = their ratio.
+    * ``reacquisition_events``: frames where the tracker reports a box after reporting none on
+      the frame before; ``false_reacquisitions``: those whose box has IoU < 0.1 with the GT
+      (any box while the target is absent counts), i.e. a jump to a distractor. Counted as
+      events, not frames. A tracker that never reports "no target" has no events: its failures
+      show in ``absence_rate`` and ``reacquisition_rate`` instead.
+
+    Rates are NaN where their denominator is 0.
+    """
+
+    absent_frames: int
+    absent_no_box: int
+    returns: int
+    reacquired: int
+    reacquisition_events: int
+    false_reacquisitions: int
+
+    @property
+    def absence_rate(self) -> float:
+        return self.absent_no_box / self.absent_frames if self.absent_frames else math.nan
+
+    @property
+    def reacquisition_rate(self) -> float:
+        return self.reacquired / self.returns if self.returns else math.nan
+
+
+def score_absence(
+    pred: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    visible: npt.ArrayLike | None = None,
+    *,
+    reacquire_iou: float = REACQUIRE_IOU,
+    within: int = REACQUIRE_WITHIN_FRAMES,
+    false_iou: float = FALSE_REACQUIRE_IOU,
+) -> AbsenceScores:
+    """All absence counts of one sequence (see :class:`AbsenceScores`)."""
+    p, g = _pair(pred, gt)
+    if visible is not None:
+        _visible(visible, p.shape[0])
+    absent = ~_present_from_frame1(g, visible)
+    delays = reacquisition_delays(p, g, visible, iou_threshold=reacquire_iou, within=within)
+    return AbsenceScores(
+        absent_frames=int(absent.sum()),
+        absent_no_box=int((absent & ~_has_box(p)).sum()),
+        returns=int(delays.size),
+        reacquired=int((delays >= 0).sum()),
+        reacquisition_events=int(reacquisition_events(p).size),
+        false_reacquisitions=int(
+            false_reacquisition_frames(p, g, visible, iou_threshold=false_iou).size),
+    )
+
+
+def sum_absence_scores(scores: Sequence[AbsenceScores]) -> AbsenceScores:
+    """Counts pooled over sequences: the rates are then over all absent frames and all returns
+    of the set (as the long-term criteria are stated), not means of per-sequence rates."""
+    return AbsenceScores(
+        absent_frames=sum(s.absent_frames for s in scores),
+        absent_no_box=sum(s.absent_no_box for s in scores),
+        returns=sum(s.returns for s in scores),
+        reacquired=sum(s.reacquired for s in scores),
+        reacquisition_events=sum(s.reacquisition_events for s in scores),
+        false_reacquisitions=sum(s.false_reacquisitions for s in scores),
     )

@@ -9,18 +9,22 @@ above the ground, back from the origin along the seeded view heading so that the
 pitch looks at it. The default gimbal program either points at the target with a 0.5 s lag
 (``gimbal_follow``, a loosely tracking operator: camera motion without losing the target) or
 stays fixed. ``leaves_view`` adds a smooth yaw excursion of ``2 x hfov/2`` peaking mid-sequence,
-so the target leaves the view and comes back. A gimbal passed to :meth:`Scene.render` (e.g. a
+so the target leaves the view and comes back; each of ``yaw_excursions`` adds a faster one in a
+chosen window (:class:`YawExcursionSpec`). A gimbal passed to :meth:`Scene.render` (e.g. a
 mock gimbal's attitude) replaces the program entirely; vibration jitter is always added.
 
 Ground truth (:meth:`Scene.ground_truth_at`): the target silhouette is the warped sprite alpha;
 occluders higher than the target (canopies, roofs) hide it; up to two are placed on the
-line of sight, one in 20-45 % and one in 60-85 % of the run. ``visible`` means the projected
-target reference point lies inside the image *and* at least 50 % of the in-image silhouette is
-unoccluded; the box is the bounding box of the unoccluded silhouette (alpha > 0.3) clipped to
-the image, in pixel-index convention (it covers columns ``x .. x + w - 1``), and ``None`` when
-not visible. ``target_ned_m`` is the centre of the target's drawn top surface (the roof of a car,
-the head of a person, the body of a quadrotor), local NED metres. The sprites are drawn and the
-visibility measured by :func:`sim.compositing.composite`.
+line of sight, one in 20-45 % and one in 60-85 % of the run. Each of ``occlusions``
+(:class:`OcclusionSpec`) places one long roof, tree line or cloud bank across the line of sight
+so that the target is hidden for a chosen window (see :meth:`Scene._place_occlusion`).
+``visible`` means the projected target reference point lies inside the image *and* at least
+50 % of the in-image silhouette is unoccluded; the box is the bounding box of the unoccluded
+silhouette (alpha > 0.3) clipped to the image, in pixel-index convention (it covers columns
+``x .. x + w - 1``), and ``None`` when not visible. ``target_ned_m`` is the centre of the
+target's drawn top surface (the roof of a car, the head of a person, the body of a quadrotor),
+local NED metres. The sprites are drawn and the visibility measured by
+:func:`sim.compositing.composite`.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from sim.world import (
     TargetKind,
     Trajectory,
     TrajectoryKind,
+    make_band_occluder,
     make_ground,
     make_occluder,
     make_target,
@@ -57,6 +62,7 @@ __all__ = [
     "EgoMotionKind",
     "EgoMotionSpec",
     "GroundTruth",
+    "OcclusionSpec",
     "RenderedView",
     "Scene",
     "SceneSpec",
@@ -64,6 +70,7 @@ __all__ = [
     "TargetVisibility",
     "TrajectorySpec",
     "VibrationSpec",
+    "YawExcursionSpec",
     "spec_rng",
 ]
 
@@ -114,6 +121,44 @@ class TrajectorySpec:
 
 
 @dataclass(frozen=True, slots=True)
+class OcclusionSpec:
+    """Hide the target for a chosen window: one elongated occluder (:func:`~sim.world.make_band_occluder`)
+    is laid across the line of sight so that it covers the target from ``start_s`` to
+    ``start_s + duration_s`` (see :meth:`Scene._place_occlusion`)."""
+
+    start_s: float
+    duration_s: float
+    kind: OccluderKind = OccluderKind.BUILDING
+    """``BUILDING`` (a long roof 4-8 m above the target), ``TREE_LINE`` (canopy 3-6 m above it)
+    or ``CLOUD`` (a soft-edged bank 35-55 % of the way from the target up to the camera)."""
+
+    def __post_init__(self) -> None:
+        if not (self.start_s >= 0 and self.duration_s > 0):
+            raise ValueError("occlusion needs start_s >= 0 and duration_s > 0")
+        if self.kind is OccluderKind.TREE:
+            raise ValueError("occlusion kind must be BUILDING, TREE_LINE or CLOUD")
+
+
+@dataclass(frozen=True, slots=True)
+class YawExcursionSpec:
+    """A gimbal yaw away from the target and back (an operator's fast look-around or a gust):
+    ``amplitude_hfov * hfov * sin(pi u)**2`` added to the yaw for ``u = (t - start_s) / duration_s``
+    in ``[0, 1]``. The peak rate is ``pi * amplitude_hfov * hfov / duration_s``."""
+
+    start_s: float
+    duration_s: float
+    amplitude_hfov: float = 2.0
+    """Peak yaw offset in horizontal fields of view; the sign picks the side (+ = right). At 2
+    and the default pitch the target is out of the image for about the middle 35-55 % of the
+    window (more or less as it sits nearer one side of the image); much below 1.5 it may stay
+    in view."""
+
+    def __post_init__(self) -> None:
+        if not (self.start_s >= 0 and self.duration_s > 0):
+            raise ValueError("yaw excursion needs start_s >= 0 and duration_s > 0")
+
+
+@dataclass(frozen=True, slots=True)
 class SceneSpec:
     """Everything that defines a synthetic sequence. Same spec, same bytes."""
 
@@ -137,6 +182,13 @@ class SceneSpec:
     gimbal_pitch_rad: float = -math.radians(55.0)
     hfov_rad: float = math.radians(60.0)
     split: Split = Split.EVAL
+    occlusions: tuple[OcclusionSpec, ...] = ()
+    """Chosen full-occlusion windows (in addition to the ``occluders`` placed by rule)."""
+    yaw_excursions: tuple[YawExcursionSpec, ...] = ()
+    """Gimbal yaw excursions (in addition to ``leaves_view``)."""
+    event_camera: bool = True
+    """Whether the rig has an event camera: ``False`` renders and exports frames only (thermal
+    cores usually fly alone). The defaults of the last three fields change nothing."""
 
     def __post_init__(self) -> None:
         if self.width_px < 16 or self.height_px < 16:
@@ -165,7 +217,8 @@ class SceneSpec:
 
 
 _STREAMS = {"ground": 0, "target": 1, "trajectory": 2, "occluders": 3, "illumination": 4,
-            "vibration": 5, "ego": 6, "sensor_fpn": 7, "sensor_noise": 8, "esim": 9, "view": 10}
+            "vibration": 5, "ego": 6, "sensor_fpn": 7, "sensor_noise": 8, "esim": 9, "view": 10,
+            "occlusions": 11}
 
 
 def spec_rng(spec: SceneSpec, stream: str) -> np.random.Generator:
@@ -235,6 +288,9 @@ class Scene:
                                          spec.duration_us, spec_rng(spec, "illumination"))
         self.occluders: tuple[Placed, ...] = (
             self._place_occluders(spec_rng(spec, "occluders")) if spec.occluders else ())
+        if spec.occlusions:
+            occ_rng = spec_rng(spec, "occlusions")
+            self.occluders += tuple(self._place_occlusion(o, occ_rng) for o in spec.occlusions)
 
     # ---------------------------------------------------------------- poses
 
@@ -261,6 +317,10 @@ class Scene:
         if spec.leaves_view:
             s = t_us / spec.duration_us
             yaw += 2.0 * (self.intrinsics.hfov_rad / 2.0) * math.sin(math.pi * s) ** 2
+        for ex in spec.yaw_excursions:
+            u = (t_us * 1e-6 - ex.start_s) / ex.duration_s
+            if 0.0 < u < 1.0:
+                yaw += ex.amplitude_hfov * self.intrinsics.hfov_rad * math.sin(math.pi * u) ** 2
         return GimbalAttitude(pitch, yaw, 0.0)
 
     def camera_at(self, t_us: int, gimbal: GimbalAttitude | None = None) -> PosedCamera:
@@ -306,6 +366,50 @@ class Scene:
             out.append(Placed(sprite, np.array([q[0], q[1], -h_occ]),
                               float(rng.uniform(-math.pi, math.pi))))
         return tuple(out)
+
+    def _place_occlusion(self, occ: OcclusionSpec, rng: np.random.Generator) -> Placed:
+        """An elongated occluder that hides the target during ``occ``'s window.
+
+        The occluder lies in a horizontal plane at a height drawn for its kind. The line of sight
+        from the camera centre to the target's reference point meets that plane in a curve
+        ``q(t)``; the occluder runs along the chord ``q(start) -> q(end)`` (so the target's centre
+        crosses its ends at about the window's ends, when half of it is hidden) and is wide
+        enough to hold the curve's deviation from the chord plus the target's silhouette scaled
+        onto the plane, with a seeded margin (a cloud bank 2.5 times that). A target too slow to
+        cross its own size in the window gets an occluder of at least 1.2 silhouettes: the window
+        then grows accordingly. The track must not pass under the occluder again outside the
+        window (choose trajectories that do not turn back: an ellipse lap, forward flight).
+        """
+        ts = np.linspace(occ.start_s, occ.start_s + occ.duration_s, 25)
+        p = np.array([self.trajectory.position_ned_m(float(t)) for t in ts])
+        c = np.array([self.vehicle_pose_at(round(float(t) * 1e6)).position_ned_m for t in ts])
+        tgt_h = float(-p[:, 2].min())
+        cam_h = float(-c[:, 2].max())
+        if occ.kind is OccluderKind.CLOUD:
+            h_occ = tgt_h + float(rng.uniform(0.35, 0.55)) * (cam_h - tgt_h)
+        elif occ.kind is OccluderKind.TREE_LINE:
+            h_occ = tgt_h + float(rng.uniform(3.0, 6.0))
+        else:
+            h_occ = tgt_h + float(rng.uniform(4.0, 8.0))
+        h_occ = min(h_occ, tgt_h + 0.7 * (cam_h - tgt_h))
+        lam = (-h_occ - c[:, 2]) / (p[:, 2] - c[:, 2])
+        q = (c + lam[:, None] * (p - c))[:, :2]
+        chord = q[-1] - q[0]
+        length = float(np.linalg.norm(chord))
+        d = chord / length if length > 1e-6 else np.array([1.0, 0.0])
+        n = np.array([-d[1], d[0]])
+        dev = (q - q[0]) @ n
+        sprite = self.target_sprite
+        silhouette = float(lam.max()) * math.hypot(sprite.length_m, sprite.width_m)
+        length = max(length, 1.2 * silhouette)
+        width = 2.0 * float(np.abs(dev - dev.mean()).max()) + silhouette + float(
+            lam.max() * rng.uniform(0.5, 1.5))
+        if occ.kind is OccluderKind.CLOUD:
+            width *= 2.5  # a bank, wide across the track (its length still sets the window)
+        centre = (q[0] + q[-1]) / 2.0 + n * float(dev.mean())
+        placed_sprite = make_band_occluder(occ.kind, length, width, rng)
+        return Placed(placed_sprite, np.array([centre[0], centre[1], -h_occ]),
+                      math.atan2(d[1], d[0]))
 
     # ---------------------------------------------------------------- rendering
 

@@ -64,7 +64,7 @@ class SimSequence:
 
 def _info(spec: SceneSpec, sensor: SensorConfig, n_events: int) -> dict[str, InfoValue]:
     il = spec.illumination
-    return {
+    info: dict[str, InfoValue] = {
         "generator": "flightsvc-sim/1",
         "seed": spec.seed,
         "split": str(spec.split),
@@ -86,18 +86,32 @@ def _info(spec: SceneSpec, sensor: SensorConfig, n_events: int) -> dict[str, Inf
         "hfov_rad": spec.hfov_rad,
         "n_events": n_events,
     }
+    # keys for the long-term fields only where set, so older specs describe themselves as before
+    if spec.occlusions:
+        info["occlusions"] = "; ".join(f"{o.kind}@{o.start_s:g}s+{o.duration_s:g}s"
+                                       for o in spec.occlusions)
+    if spec.yaw_excursions:
+        info["yaw_excursions"] = "; ".join(
+            f"{e.amplitude_hfov:+g}hfov@{e.start_s:g}s+{e.duration_s:g}s"
+            for e in spec.yaw_excursions)
+    if not spec.event_camera:
+        info["event_camera"] = 0
+    return info
 
 
 def render_sequence(
-    spec: SceneSpec, *, events: bool = True, esim_config: EsimConfig | None = None,
+    spec: SceneSpec, *, events: bool | None = None, esim_config: EsimConfig | None = None,
     sensor_config: SensorConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimSequence:
     """Render ``spec`` into a :class:`SimSequence` (``progress(done, total)`` after each frame).
 
     ``sensor_config`` defaults to :class:`SensorConfig` with ``auto_exposure=spec.auto_exposure``.
-    With ``events=False`` the packet is empty (same window).
+    ``events`` defaults to ``spec.event_camera``; with ``events=False`` the packet is empty (same
+    window).
     """
+    if events is None:
+        events = spec.event_camera
     scene = Scene(spec)
     w, h, n = spec.width_px, spec.height_px, spec.n_frames
     ts = spec.frame_times_us()

@@ -1,10 +1,13 @@
 """Named suites of scene specs (fixed seeds): ``smoke``, ``hdr-dev`` (eval), ``hdr-val`` (the
 hdr-dev scenarios at other seeds, for choosing settings), ``hdr-check`` (the same scenarios at a
-third seed set, to check a choice made on hdr-val) and ``hdr-train``.
+third seed set, to check a choice made on hdr-val), ``hdr-train``, and the long-term pair
+``longterm-dev`` (choose settings here) / ``longterm-check`` (the same scenarios at other seeds,
+for reporting only).
 
 ``hdr-dev``, ``hdr-val`` + ``hdr-check`` and ``hdr-train`` use disjoint seed ranges (1..99,
 101..299 and 1000+),
-346x260 (DAVIS346-like) at 30 fps, 120 frames (4 s) per sequence.
+346x260 (DAVIS346-like) at 30 fps, 120 frames (4 s) per sequence. ``longterm-dev`` and
+``longterm-check`` use seeds 3001..3010 and 3101..3110, 346x260 at 30 fps, 180-300 frames.
 """
 
 from __future__ import annotations
@@ -18,12 +21,14 @@ from sim.illumination import IlluminationSpec
 from sim.scene import (
     EgoMotionKind,
     EgoMotionSpec,
+    OcclusionSpec,
     SceneSpec,
     Split,
     TrajectorySpec,
     VibrationSpec,
+    YawExcursionSpec,
 )
-from sim.world import TargetKind, TrajectoryKind
+from sim.world import OccluderKind, TargetKind, TrajectoryKind
 
 __all__ = ["SUITES", "suite_names", "suite_specs"]
 
@@ -141,12 +146,91 @@ def _train() -> list[SceneSpec]:
     return out
 
 
+_ELLIPSE = TrajectorySpec(TrajectoryKind.ELLIPSE)
+_JOG = TrajectorySpec(TrajectoryKind.ELLIPSE, speed_m_s=3.0)
+"""A person jogging a lap: at walking speed the lap is too small to pass behind anything."""
+_SLOW = TrajectorySpec(speed_m_s=3.0)
+"""Slower wander, so that in forward flight the target's ground track never turns back."""
+_SHAKE = VibrationSpec(amplitude_rad=0.015, min_freq_hz=2.0, max_freq_hz=12.0)
+"""Hard camera shake: ~4.5 px RMS per axis at 346 px (an undamped gimbal in gusts)."""
+_SWAY = VibrationSpec(amplitude_rad=0.02, min_freq_hz=1.0, max_freq_hz=6.0)
+"""Slower, larger sway: ~6 px RMS per axis."""
+_MILD = VibrationSpec(amplitude_rad=0.003)
+
+
+def _occ(start_s: float, duration_s: float, kind: OccluderKind) -> tuple[OcclusionSpec]:
+    return (OcclusionSpec(start_s, duration_s, kind),)
+
+
+def _yaw(start_s: float, duration_s: float, amplitude_hfov: float = 2.0) -> tuple[YawExcursionSpec]:
+    return (YawExcursionSpec(start_s, duration_s, amplitude_hfov),)
+
+
+def _longterm(prefix: str, seed0: int) -> list[SceneSpec]:
+    """Ten long-term scenarios, seeds ``seed0 + 1 .. seed0 + 10``: every one loses the target at
+    least once and gets it back, by (1) the view leaving the target (the slow ``leaves_view``
+    sweep, gimbal yaw excursions of 1.5-3 s, up to ~190 deg/s), (2) a full occlusion of 0.5-3 s
+    behind a long roof, a tree line or a cloud bank, (3) hard camera shake (``_SHAKE``,
+    ``_SWAY``) on top. RGB, gray and thermal IR; three sequences have no event camera. The
+    absences last about 0.5-3 s; every sequence starts with the target in view and has at least
+    10 frames after its last return (tests check both).
+
+    Static occluders sit on targets whose ground track does not come back under them in the run
+    (ellipse laps, forward flight), so each occlusion window is the one asked for.
+    """
+    e = Split.EVAL
+    c, p, q, hb = TargetKind.CAR, TargetKind.PERSON, TargetKind.QUADROTOR, TargetKind.HOT_BLOB
+    g, ir = Modality.GRAY, Modality.IR
+    b, tl, cl = OccluderKind.BUILDING, OccluderKind.TREE_LINE, OccluderKind.CLOUD
+    return [
+        _spec(f"{prefix}-01-leaves-car", seed0 + 1, e, "normal", c, n_frames=240,
+              leaves_view=True),
+        _spec(f"{prefix}-02-building-car", seed0 + 2, e, "shadows", c, n_frames=210,
+              trajectory=_ELLIPSE, occlusions=_occ(2.5, 1.5, b), vibration=_MILD),
+        _spec(f"{prefix}-03-treeline-person-noev", seed0 + 3, e, "normal", p, n_frames=240,
+              altitude_m=20.0, trajectory=_JOG, occlusions=_occ(2.0, 2.5, tl),
+              event_camera=False),
+        _spec(f"{prefix}-04-cloud-quad-exit", seed0 + 4, e, "normal", q, n_frames=270,
+              trajectory=_ELLIPSE, occlusions=_occ(2.0, 1.0, cl),
+              yaw_excursions=_yaw(5.5, 1.5, -2.0)),
+        _spec(f"{prefix}-05-shake-fastyaw-car", seed0 + 5, e, "normal", c, n_frames=240,
+              ego_motion=_DRIFT, vibration=_SHAKE, yaw_excursions=_yaw(3.0, 1.5)),
+        _spec(f"{prefix}-06-ir-hotblob-exit-noev", seed0 + 6, e, "normal", hb, modality=ir,
+              n_frames=180, altitude_m=25.0, yaw_excursions=_yaw(1.5, 3.0, 2.5), vibration=_MILD,
+              event_camera=False),
+        _spec(f"{prefix}-07-ir-quad-building-shake", seed0 + 7, e, "normal", q, modality=ir,
+              n_frames=240, trajectory=_ELLIPSE, occlusions=_occ(3.0, 2.0, b), vibration=_SHAKE),
+        _spec(f"{prefix}-08-ir-car-treeline-exit-noev", seed0 + 8, e, "normal", c, modality=ir,
+              n_frames=300, ego_motion=_FWD, trajectory=_SLOW, occlusions=_occ(2.0, 0.7, tl),
+              yaw_excursions=_yaw(5.5, 2.5, -2.0), event_camera=False),
+        _spec(f"{prefix}-09-gray-person-cloud-sway", seed0 + 9, e, "normal", p, modality=g,
+              n_frames=240, altitude_m=20.0, trajectory=_JOG, occlusions=_occ(3.0, 1.5, cl),
+              vibration=_SWAY),
+        _spec(f"{prefix}-10-car-building-treeline", seed0 + 10, e, "normal", c, n_frames=300,
+              ego_motion=_FWD, trajectory=_SLOW, vibration=_MILD,
+              occlusions=(OcclusionSpec(2.0, 0.5, b), OcclusionSpec(4.5, 3.0, tl))),
+    ]
+
+
+def _longterm_dev() -> list[SceneSpec]:
+    """The long-term scenarios at seeds 3001-3010: choose tracker settings on these."""
+    return _longterm("ltdev", 3000)
+
+
+def _longterm_check() -> list[SceneSpec]:
+    """The same scenarios at seeds 3101-3110: render and report once a setting is chosen on
+    ``longterm-dev``; never choose on it."""
+    return _longterm("ltcheck", 3100)
+
+
 SUITES: dict[str, Callable[[], list[SceneSpec]]] = {
     "smoke": _smoke,
     "hdr-dev": _dev,
     "hdr-val": _val,
     "hdr-check": _check,
     "hdr-train": _train,
+    "longterm-dev": _longterm_dev,
+    "longterm-check": _longterm_check,
 }
 """Suite name -> factory of its specs (built on demand; nothing is rendered here)."""
 

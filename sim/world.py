@@ -26,6 +26,7 @@ __all__ = [
     "TargetKind",
     "Trajectory",
     "TrajectoryKind",
+    "make_band_occluder",
     "make_ground",
     "make_occluder",
     "make_target",
@@ -60,6 +61,10 @@ class TargetKind(enum.StrEnum):
 class OccluderKind(enum.StrEnum):
     TREE = "tree"
     BUILDING = "building"
+    TREE_LINE = "tree_line"
+    """A long band of canopy (a hedge or the edge of a wood); see :func:`make_band_occluder`."""
+    CLOUD = "cloud"
+    """A low cloud / smoke bank with soft edges, floating well above the target."""
 
 
 class TrajectoryKind(enum.StrEnum):
@@ -340,7 +345,12 @@ def _rounded_rect(c: npt.NDArray[np.uint8], s: int, x0: int, y0: int, x1: int, y
 
 
 def make_occluder(kind: OccluderKind, size_m: float, rng: np.random.Generator) -> Sprite:
-    """A tree canopy (irregular disk of foliage) or a building roof, ``size_m`` across."""
+    """A tree canopy (irregular disk of foliage) or a building roof, ``size_m`` across.
+
+    The band kinds (``TREE_LINE``, ``CLOUD``) give a ``size_m`` square :func:`make_band_occluder`.
+    """
+    if kind in (OccluderKind.TREE_LINE, OccluderKind.CLOUD):
+        return make_band_occluder(kind, size_m, size_m, rng)
     n = 64
     if kind is OccluderKind.TREE:
         ang = np.linspace(0, 2 * math.pi, 48, endpoint=False)
@@ -369,6 +379,94 @@ def make_occluder(kind: OccluderKind, size_m: float, rng: np.random.Generator) -
         [1.0, 0.95, 0.9], np.float32)
     thermal = (0.30 + 0.02 * grain).astype(np.float32)
     return _sprite(bgr, alpha, thermal, size_m, size_m * 0.8)
+
+
+def _noise_image(rng: np.random.Generator, cols: int, rows: int, base_cells: int,
+                 octaves: int) -> F32:
+    """Value noise in [0, 1] resampled to ``rows x cols``."""
+    n = max(cols, rows)
+    sq = _value_noise(rng, n, base_cells, octaves)
+    return np.asarray(cv2.resize(sq, (cols, rows), interpolation=cv2.INTER_LINEAR), np.float32)
+
+
+def _noise_1d(rng: np.random.Generator, n: int, cells: int) -> F32:
+    """Smooth seeded 1-D noise in [-1, 1] of length ``n`` (cubic through ``cells + 1`` knots)."""
+    knots = rng.uniform(-1.0, 1.0, size=(1, cells + 1)).astype(np.float32)
+    out = cv2.resize(knots, (n, 1), interpolation=cv2.INTER_CUBIC)[0]
+    return np.asarray(np.clip(out, -1.0, 1.0), np.float32)
+
+
+def make_band_occluder(
+    kind: OccluderKind, length_m: float, width_m: float, rng: np.random.Generator,
+) -> Sprite:
+    """An elongated occluder ``length_m`` (along its heading) by ``width_m``: a long building
+    roof, a tree line or a cloud bank, big enough to hide a target for a chosen time window.
+
+    Alpha is about 0.5 on the nominal ``length_m x width_m`` outline (a hard edge for
+    ``BUILDING``, a ragged one for ``TREE_LINE``, a puffy feathered rim for ``CLOUD``, whose
+    sprite is larger than the outline by that rim) and 1 well inside it, so the target counts as
+    hidden (:mod:`sim.scene`) while its centre is inside. Thermal: roofs and canopies near
+    ambient, clouds cold.
+    """
+    if length_m <= 0 or width_m <= 0:
+        raise ValueError("occluder length_m and width_m must be positive")
+    cols = int(np.clip(round(4.0 * length_m), 48, 320))
+    rows = int(np.clip(round(4.0 * width_m), 24, 256))
+    u = ((np.arange(cols, dtype=np.float32) + 0.5) / cols * 2.0 - 1.0)[None, :]
+    v = ((np.arange(rows, dtype=np.float32) + 0.5) / rows * 2.0 - 1.0)[:, None]
+    # distance (m) in from the sprite's border, along and across
+    du = (1.0 - np.abs(u)) * (length_m / 2.0)
+    dv = (1.0 - np.abs(v)) * (width_m / 2.0)
+    if kind is OccluderKind.BUILDING:
+        alpha = np.ones((rows, cols), np.float32)
+        alpha[0, :] = alpha[-1, :] = alpha[:, 0] = alpha[:, -1] = 0.5
+        tone = rng.uniform(0.12, 0.35)
+        ridge = np.where(v < 0.0, 0.8, 1.1).astype(np.float32) * np.ones((1, cols), np.float32)
+        grain = _noise_image(rng, cols, rows, 16, 2)
+        shade = ridge * (0.9 + 0.2 * grain)
+        for _ in range(int(rng.integers(2, 6))):  # rooftop plant: darker boxes
+            cw, rw = int(rng.integers(3, max(4, cols // 8))), int(rng.integers(3, max(4, rows // 4)))
+            c0, r0 = int(rng.integers(1, cols - cw - 1)), int(rng.integers(1, rows - rw - 1))
+            shade[r0:r0 + rw, c0:c0 + cw] *= 0.6
+        bgr = np.float32(tone) * shade[..., None] * np.array([1.0, 0.95, 0.9], np.float32)
+        thermal = (0.30 + 0.02 * grain).astype(np.float32)
+        return _sprite(bgr, alpha, thermal, length_m, width_m)
+    if kind is OccluderKind.TREE_LINE:
+        # ragged inwards only (the sprite's border clips nothing); 0.5 on the outermost texels
+        ragged_w = 0.06 * width_m * (_noise_1d(rng, cols, max(4, cols // 6)) - 1.0)[None, :]
+        ragged_l = 0.04 * min(length_m, width_m) * (
+            _noise_1d(rng, rows, max(3, rows // 6)) - 1.0)[:, None]
+        px_m = min(length_m / cols, width_m / rows)
+        inside = np.minimum(dv + ragged_w, du + ragged_l)
+        alpha = np.clip(inside / px_m, 0.0, 1.0).astype(np.float32)
+        leaves = _noise_image(rng, cols, rows, max(8, cols // 8), 3)
+        clumps = _noise_image(rng, cols, rows, max(4, cols // 24), 2)
+        shade = (0.5 + leaves) * (0.7 + 0.5 * clumps)
+        bgr = np.array([0.04, 0.13, 0.07], np.float32) * shade[..., None]
+        thermal = (0.22 + 0.02 * leaves).astype(np.float32)
+        return _sprite(bgr, alpha, thermal, length_m, width_m)
+    if kind is OccluderKind.CLOUD:
+        # a feathered, puffy rim around the nominal outline (the sprite grows by it) and rounded
+        # corners; alpha 0.1-0.9 on the outline, 1 from 0.9 rim inside it
+        rim = 0.25 * min(length_m, width_m)
+        big_l, big_w = length_m + 2.0 * rim, width_m + 2.0 * rim
+        cols = int(np.clip(round(4.0 * big_l), 48, 320))
+        rows = int(np.clip(round(4.0 * big_w), 24, 256))
+        u = ((np.arange(cols, dtype=np.float32) + 0.5) / cols * 2.0 - 1.0)[None, :]
+        v = ((np.arange(rows, dtype=np.float32) + 0.5) / rows * 2.0 - 1.0)[:, None]
+        du = (1.0 - np.abs(u)) * (big_l / 2.0) - rim
+        dv = (1.0 - np.abs(v)) * (big_w / 2.0) - rim
+        corner = np.hypot(np.clip(rim - du, 0.0, None), np.clip(rim - dv, 0.0, None))
+        puff = _noise_image(rng, cols, rows, 6, 4)
+        inside = rim - corner + 0.8 * rim * (puff - 0.5)
+        alpha = np.clip(0.5 + inside / rim, 0.0, 1.0).astype(np.float32)
+        dens = _noise_image(rng, cols, rows, 10, 4)
+        shade = (0.75 + 0.35 * dens) * (0.85 + 0.15 * alpha)
+        bgr = (np.float32(rng.uniform(0.55, 0.8)) * shade[..., None]
+               * np.array([1.0, 0.97, 0.95], np.float32))
+        thermal = (0.13 + 0.02 * dens).astype(np.float32)
+        return _sprite(bgr, alpha, thermal, big_l, big_w)
+    raise ValueError(f"no band occluder of kind {kind!r} (use BUILDING, TREE_LINE or CLOUD)")
 
 
 @dataclass(frozen=True, slots=True, eq=False)

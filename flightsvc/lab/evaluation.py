@@ -5,6 +5,11 @@ success curve (fraction of frames with IoU > t, t = 0..1) and the precision curv
 frames with centre error <= t px, t = 0..50), each averaged over sequences (so the legend's AUC is
 the mean per-sequence success AUC, the number in the table, and the precision legend is the mean
 precision at 20 px). Rendered with matplotlib's Agg backend, no display needed.
+
+A result that reports no target (``box`` None, or state ``LOST`` whatever box it carries) is a NaN
+row in :attr:`SequenceRun.boxes`, so it is scored as "reported absent" and written as
+``nan,nan,nan,nan``; on sequences where the target is absent :attr:`SequenceRun.absence` holds
+the long-term counts (:class:`~perception.metrics.AbsenceScores`).
 """
 
 from __future__ import annotations
@@ -22,15 +27,17 @@ from flightsvc.io.sequence import Sequence
 from perception.metrics import (
     PRECISION_THRESHOLDS_PX,
     SUCCESS_THRESHOLDS,
+    AbsenceScores,
     SequenceScores,
     center_errors,
     ious,
     precision_curve,
+    score_absence,
     score_sequence,
     success_curve,
 )
 from perception.tracking import Tracker
-from perception.types import BoxPx
+from perception.types import BoxPx, TrackState
 
 __all__ = [
     "BestOf",
@@ -60,6 +67,8 @@ class SequenceRun:
     """Success curve over :data:`~perception.metrics.SUCCESS_THRESHOLDS` (NaN if nothing scored)."""
     precision: npt.NDArray[np.float64] = field(default_factory=lambda: _EMPTY)
     """Precision curve over :data:`~perception.metrics.PRECISION_THRESHOLDS_PX`."""
+    absence: AbsenceScores | None = None
+    """Absence / re-acquisition counts; ``None`` when the target is never absent (after frame 0)."""
 
     @property
     def fps(self) -> float:
@@ -78,7 +87,10 @@ def _first_box(seq: Sequence) -> tuple[int, BoxPx]:
 def run_tracker(
     seq: Sequence, tracker: Tracker, *, progress: Callable[[int], None] | None = None,
 ) -> SequenceRun:
-    """OPE: initialise from frame 0's ground truth, then update on every later frame."""
+    """OPE: initialise from frame 0's ground truth, then update on every later frame.
+
+    A frame whose result has no box or the ``LOST`` state is a NaN row ("no target reported").
+    """
     _, init_box = _first_box(seq)
     n = len(seq)
     boxes = np.full((n, 4), np.nan)
@@ -91,7 +103,7 @@ def run_tracker(
             t0 = time.perf_counter()
             result = tracker.update(obs)
             times.append((time.perf_counter() - t0) * 1e3)
-            if result.box is not None:
+            if result.box is not None and result.state is not TrackState.LOST:
                 boxes[i] = result.box.as_tuple()
         if progress is not None:
             progress(1)
@@ -99,7 +111,9 @@ def run_tracker(
     vis = seq.visible
     succ = success_curve(ious(boxes, seq.groundtruth, vis))
     prec = precision_curve(center_errors(boxes, seq.groundtruth, vis))
-    return SequenceRun(seq.name, tracker.name, boxes, np.array(times), scores, succ, prec)
+    absence = score_absence(boxes, seq.groundtruth, vis)
+    return SequenceRun(seq.name, tracker.name, boxes, np.array(times), scores, succ, prec,
+                       absence if absence.absent_frames else None)
 
 
 @dataclass(frozen=True, slots=True)

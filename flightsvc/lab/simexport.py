@@ -24,7 +24,8 @@ class ExportStat:
 
 
 def export_sequence(spec: object, out_dir: Path) -> ExportStat:
-    """Render one scene spec and write it as ``out_dir/<name>``."""
+    """Render one scene spec and write it as ``out_dir/<name>`` (no ``events.h5`` for a spec
+    without an event camera)."""
     from sim import render_sequence
 
     t0 = time.perf_counter()
@@ -32,7 +33,7 @@ def export_sequence(spec: object, out_dir: Path) -> ExportStat:
     write_sequence(
         out_dir / seq.name, name=seq.name, frames=seq.frames, timestamps_us=seq.timestamps_us,
         modality=seq.modality, fps=seq.fps, groundtruth=seq.boxes, visible=seq.visible,
-        events=seq.events, camera=seq.camera,
+        events=seq.events if seq.spec.event_camera else None, camera=seq.camera,
         target_ned=seq.target_ned, info=dict(seq.info),
     )
     return ExportStat(seq.name, len(seq.timestamps_us), len(seq.events), time.perf_counter() - t0)

@@ -365,21 +365,38 @@ class RecordedTracks:
         return int(self.boxes.shape[0])
 
 
+def _lines(path: Path) -> list[str]:
+    """The complete lines of a recording's text file (text after the last newline is torn)."""
+    from flightsvc.errors import FileFormatError
+
+    try:
+        return path.read_text(encoding="utf-8").split("\n")[:-1]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FileFormatError(path, f"cannot read: {exc}") from None
+
+
 def read_tracks(directory: str | Path) -> RecordedTracks:
-    """``tracks.txt`` + ``track_state.txt`` of a recording (a torn last line is ignored)."""
+    """``tracks.txt`` + ``track_state.txt`` of a recording (a torn last line is ignored; any
+    other bad line raises ``FileFormatError``)."""
+    from flightsvc.errors import FileFormatError
+
     d = Path(directory)
-    box_lines = (d / "tracks.txt").read_text(encoding="utf-8").splitlines()
-    state_lines = (d / "track_state.txt").read_text(encoding="utf-8").splitlines()
+    box_lines, state_lines = _lines(d / "tracks.txt"), _lines(d / "track_state.txt")
     n = min(len(box_lines), len(state_lines))
     boxes = np.full((n, 4), np.nan)
     times = np.zeros(n, dtype=np.int64)
     scores = np.full(n, np.nan)
     states: list[TrackState] = []
     for i in range(n):
-        boxes[i] = [float(v) for v in box_lines[i].split(",")]
-        t, state, score = state_lines[i].split(",")
-        times[i], scores[i] = int(t), float(score)
-        states.append(TrackState(state))
+        where = d / "tracks.txt"
+        try:
+            boxes[i] = [float(v) for v in box_lines[i].split(",")]
+            where = d / "track_state.txt"
+            t, state, score = state_lines[i].split(",")
+            times[i], scores[i] = int(t), float(score)
+            states.append(TrackState(state))
+        except (ValueError, OverflowError) as exc:
+            raise FileFormatError(where, str(exc), i + 1, "line") from None
     return RecordedTracks(boxes, times, tuple(states), scores)
 
 
@@ -391,8 +408,7 @@ def read_commands(directory: str | Path) -> tuple[RecordedCommand, ...] | None:
     path = Path(directory) / "track_commands.txt"
     if not path.is_file():
         return None
-    text = path.read_text(encoding="utf-8")
-    lines = text.split("\n")[:-1]  # text after the last newline is torn
+    lines = _lines(path)
     out = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
@@ -425,7 +441,7 @@ def read_geolocation(directory: str | Path) -> RecordedGeo | None:
     path = Path(directory) / "geolocation.txt"
     if not path.is_file():
         return None
-    lines = path.read_text(encoding="utf-8").split("\n")[:-1]
+    lines = _lines(path)
     t, state, values = [], [], []
     for lineno, line in enumerate(lines, start=1):
         parts = line.split(",")

@@ -29,8 +29,11 @@ class HeartbeatIn:
 
     @property
     def probably_vehicle(self) -> bool:
-        """An autopilot heartbeat (not a GCS, camera, gimbal, companion ... and a real autopilot field)."""
-        return self.autopilot != MAV_AUTOPILOT_INVALID and self.type not in NON_VEHICLE_TYPES
+        """An autopilot heartbeat (not a GCS, camera, gimbal, companion ... and a real autopilot field)
+        from a real system id (0 is the broadcast address: adopting it as ours would make every
+        message we send unencodable)."""
+        return (self.src_system != 0 and self.autopilot != MAV_AUTOPILOT_INVALID
+                and self.type not in NON_VEHICLE_TYPES)
 
 
 @dataclass(frozen=True, slots=True)

@@ -403,9 +403,11 @@ class GimbalController:
 
     def _legacy_angles(self) -> tuple[float, float]:
         """MOUNT_LEGACY's angle setpoint (pitch, yaw) in deg, seeded from the last
-        GIMBAL_DEVICE_ATTITUDE_STATUS (else 0, 0)."""
+        GIMBAL_DEVICE_ATTITUDE_STATUS (else 0, 0), its pitch clamped to the configured range."""
         if self._legacy_angles_deg is None:
-            self._legacy_angles_deg = self._gimbal_angles_deg or (0.0, 0.0)
+            pitch, yaw = self._gimbal_angles_deg or (0.0, 0.0)
+            lo, hi = self.config.legacy_pitch_limits_deg
+            self._legacy_angles_deg = (max(lo, min(hi, pitch)), yaw)
         return self._legacy_angles_deg
 
     def _ids(self) -> tuple[int, int]:

@@ -8,7 +8,7 @@ import argparse
 import logging
 from collections.abc import Sequence as SequenceABC
 
-from flightsvc.cli import bench, config, demo, evaluate, mock, run, sim, train
+from flightsvc.cli import bench, config, demo, evaluate, fuzz, mock, run, sim, train
 from flightsvc.cli._logging import setup_logging
 from flightsvc.errors import FlightsvcError
 
@@ -25,7 +25,7 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-json", action="store_true", help="logs as JSON lines")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    for group in (demo, run, config, mock, evaluate, bench, train, sim):
+    for group in (demo, run, config, mock, evaluate, bench, train, sim, fuzz):
         group.add_parser(sub)
     return parser
 

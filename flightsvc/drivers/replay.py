@@ -228,7 +228,8 @@ class ReplaySource(QueuedSource):
         records = await asyncio.to_thread(lambda: list(read_tlog(path, strict=self._tlog_strict)))
         if not records:
             return
-        shared = self.sequence.info.get("recording", {}).get("telemetry_clock") == "frames"
+        recording = self.sequence.info.get("recording")
+        shared = isinstance(recording, dict) and recording.get("telemetry_clock") == "frames"
         origin = int(self.sequence.timestamps_us[0]) if shared else records[0].t_us
         if self._start_s is None:
             self._start_s = self._start_time()

@@ -117,7 +117,10 @@ class Sequence:
             return None
         from flightsvc.io.events import read_events
 
-        return read_events(self.events_file)
+        try:
+            return read_events(self.events_file)
+        except OSError as exc:  # a sequence's event file that cannot be opened is a format error
+            raise SequenceFormatError(self.events_file, f"cannot read events: {exc}") from None
 
     def observations(self) -> Iterator[Observation]:
         """Per frame ``k``: the frame and the events in ``[t_{k-1}, t_k)`` (``[start, t_0)`` for k=0)."""

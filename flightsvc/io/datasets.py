@@ -106,16 +106,39 @@ def write_boxes(path: Path, boxes: FloatArray) -> None:
     path.write_text("\n".join(lines) + ("\n" if lines else ""), encoding="utf-8")
 
 
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SequenceFormatError(path, f"cannot read text file: {exc}") from None
+
+
 def _read_ints(path: Path) -> npt.NDArray[np.int64]:
     values: list[int] = []
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for lineno, line in enumerate(_read_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         try:
             values.append(int(line.strip()))
         except ValueError:
             raise SequenceFormatError(path, f"not an integer: {line.strip()!r}", lineno, "line") from None
+        if not -(1 << 63) <= values[-1] < 1 << 63:
+            raise SequenceFormatError(path, f"integer {line.strip()[:30]} out of range", lineno, "line")
     return np.array(values, dtype=np.int64)
+
+
+def _read_ned(path: Path) -> FloatArray:
+    """``target_ned.txt``: ``n,e,d`` metres per line."""
+    rows = [ln for ln in _read_text(path).splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not rows:
+        return np.empty((0, 3))
+    try:
+        ned = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise SequenceFormatError(path, f"not 'n,e,d' rows of numbers: {exc}") from None
+    if ned.size and ned.shape[1] != 3:
+        raise SequenceFormatError(path, f"{ned.shape[1]} values per row, expected n,e,d")
+    return np.asarray(ned, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -173,8 +196,13 @@ def read_canonical(path: Path) -> Sequence:
         width, height = int(meta["width"]), int(meta["height"])
         modality = Modality(meta.get("modality", "rgb"))
         fps = float(meta.get("fps", 30.0))
-    except (KeyError, ValueError, TypeError) as exc:
-        raise SequenceFormatError(meta_path, f"bad or missing field: {exc}") from exc
+        sensor = meta.get("event_sensor")
+        event_sensor = (int(sensor["width"]), int(sensor["height"])) if sensor else None
+        info = dict(meta.get("info", {}))
+    except (KeyError, ValueError, TypeError, OverflowError) as exc:
+        raise SequenceFormatError(meta_path, f"bad or missing field: {exc!r}") from exc
+    if width <= 0 or height <= 0 or not (math.isfinite(fps) and fps > 0):
+        raise SequenceFormatError(meta_path, f"bad size {width}x{height} or fps {fps}")
     frames_dir = path / "frames"
     frame_files: tuple[Path, ...] = ()
     video = next((path / f"video{s}" for s in VIDEO_SUFFIXES if (path / f"video{s}").exists()), None)
@@ -199,19 +227,19 @@ def read_canonical(path: Path) -> Sequence:
     if visible.shape[0] != n:
         raise SequenceFormatError(vis_path, f"{visible.shape[0]} flags for {n} frames")
     ned_path = path / "target_ned.txt"
-    target_ned = np.loadtxt(ned_path, delimiter=",", ndmin=2) if ned_path.exists() else None
+    target_ned = _read_ned(ned_path) if ned_path.exists() else None
     events_file = path / "events.h5" if (path / "events.h5").exists() else None
-    sensor = meta.get("event_sensor")
+    if events_file is not None and not events_file.is_file():
+        raise SequenceFormatError(events_file, "not a file")
     cam = meta.get("camera")
     return Sequence(
         name=str(meta.get("name", path.name)), path=path, layout="canonical",
         width=width, height=height, modality=modality, fps=fps,
         timestamps_us=timestamps, groundtruth=gt, visible=visible,
         frame_files=frame_files, video_file=None if frame_files else video,
-        events_file=events_file,
-        event_sensor=(int(sensor["width"]), int(sensor["height"])) if sensor else None,
+        events_file=events_file, event_sensor=event_sensor,
         camera=_intrinsics(meta_path, cam, width, height) if cam else None,
-        info=dict(meta.get("info", {})), target_ned=target_ned,
+        info=info, target_ned=target_ned,
     )
 
 
@@ -219,7 +247,7 @@ def _intrinsics(meta_path: Path, cam: Any, width: int, height: int) -> Intrinsic
     try:
         return Intrinsics(float(cam["fx"]), float(cam["fy"]), float(cam["cx"]), float(cam["cy"]),
                           width, height)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise SequenceFormatError(meta_path, f"bad camera {cam!r}: {exc}") from exc
 
 

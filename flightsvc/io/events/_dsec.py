@@ -100,7 +100,7 @@ def read_dsec_h5(path: Path) -> EventPacket:
             width, height = _attr_int(groups, "width"), _attr_int(groups, "height")
             t0, t1 = _attr_int(groups, "t0_us"), _attr_int(groups, "t1_us")
             t_off = _t_offset(f)
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, RuntimeError) as exc:  # h5py raises each on corrupt data
         raise FileFormatError(path, f"unreadable HDF5 content ({exc})") from None
     where = np.arange(cols["t"].size, dtype=np.int64)
     decoded = Columns(
@@ -136,6 +136,9 @@ class DsecH5Slicer:
             raise _open_error(self.path, exc) from None
         try:
             self._open()
+        except (OSError, KeyError, RuntimeError) as exc:  # h5py's, on corrupt data
+            self._file.close()
+            raise FileFormatError(self.path, f"unreadable HDF5 content ({exc})") from None
         except BaseException:
             self._file.close()
             raise
@@ -163,7 +166,7 @@ class DsecH5Slicer:
             self.n_events = int(self._cols["t"].shape[0])
             first = int(self._cols["t"][0]) + self._t_off if self.n_events else None
             last = int(self._cols["t"][-1]) + self._t_off if self.n_events else None
-        except (OSError, KeyError, ValueError) as exc:
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
             raise FileFormatError(path, f"unreadable HDF5 content ({exc})") from None
         if width is None or height is None:
             raise ValueError(f"{path} declares no sensor size; read it with read_dsec_h5")
@@ -194,7 +197,7 @@ class DsecH5Slicer:
         path = self.path
         try:
             raw = {k: np.asarray(ds[n0:n1]) for k, ds in self._cols.items()}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RuntimeError) as exc:
             raise FileFormatError(path, f"unreadable events ({exc})", n0, "event") from None
         where = np.arange(n0, n1, dtype=np.int64)
         t = raw["t"].astype(np.int64) + self._t_off

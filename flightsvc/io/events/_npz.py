@@ -12,6 +12,7 @@ or a bad member is a :class:`~flightsvc.errors.FileFormatError` for the whole fi
 from __future__ import annotations
 
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,8 @@ def _load(path: Path) -> dict[str, npt.NDArray[Any]]:
             if missing:
                 raise FileFormatError(path, f"npz lacks arrays {missing}")
             return {k: np.asarray(z[k]) for k in (*_REQUIRED, *_OPTIONAL) if k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, OSError, ValueError,
+            EOFError) as exc:  # zipfile's RuntimeError: an "encrypted" member
         raise FileFormatError(path, f"not a readable npz archive ({exc})") from None
 
 

@@ -104,7 +104,7 @@ def read_rpg_txt(path: Path, data: bytes | None = None) -> EventPacket:
 
 def _integral_p(path: Path, p: npt.NDArray[np.float64],
                 where: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    bad = np.flatnonzero(p != np.round(p))
+    bad = np.flatnonzero(~np.isfinite(p) | (p != np.round(p)))
     if bad.size:
         raise FileFormatError(path, f"polarity {p[bad[0]]!r} is not 0/1 or -1/+1",
                               int(where[bad[0]]), "line")

@@ -50,6 +50,7 @@ from mav_bridge.targets import (
     landing_flavour_from_autopilot,
 )
 from mav_bridge.transport import MavlinkTransport, open_transport
+from mav_bridge.video import Fit, Placement, VideoStream, VideoStreamEncoding, VideoStreamType, fit_placement
 
 __all__ = [
     "CameraComponent",
@@ -58,6 +59,7 @@ __all__ = [
     "Codec",
     "CodecStats",
     "ControlState",
+    "Fit",
     "GeoConfig",
     "GeoFix",
     "GeoStateCache",
@@ -77,6 +79,7 @@ __all__ = [
     "MavlinkTransport",
     "OperatorRequest",
     "PidGains",
+    "Placement",
     "RateCommand",
     "SerialConfig",
     "SigningConfig",
@@ -91,6 +94,10 @@ __all__ = [
     "TrackStatusInput",
     "TrackingMode",
     "VehicleState",
+    "VideoStream",
+    "VideoStreamEncoding",
+    "VideoStreamType",
+    "fit_placement",
     "flavour_from_autopilot",
     "geolocate",
     "landing_angles_from_frd",

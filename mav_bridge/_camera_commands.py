@@ -66,7 +66,8 @@ class Reply:
 Handler = Callable[[CommandIn, int, bool], "Reply | None"]
 
 #: Commands whose effects are idempotent requests: a retransmission is simply executed again.
-IDEMPOTENT: Final = frozenset({MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_CAMERA_INFORMATION})
+IDEMPOTENT: Final = frozenset({MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_CAMERA_INFORMATION,
+                               MavCmd.REQUEST_VIDEO_STREAM_INFORMATION, MavCmd.REQUEST_VIDEO_STREAM_STATUS})
 
 
 def same_params(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
@@ -84,6 +85,10 @@ def unit(value: float) -> bool:
     return math.isfinite(value) and 0.0 <= value <= 1.0
 
 
+def clip_unit(value: float) -> float:
+    return min(1.0, max(0.0, value))
+
+
 def camera_id_ok(cfg: CameraConfig, value: float) -> bool:
     """Target Camera ID: NaN (unset, as MAVSDK sends), 0 (all cameras) or our own compid."""
     if math.isnan(value):
@@ -92,7 +97,9 @@ def camera_id_ok(cfg: CameraConfig, value: float) -> bool:
 
 
 def track_point(cfg: CameraConfig, cmd: CommandIn, now_us: int) -> Reply:
-    """MAV_CMD_CAMERA_TRACK_POINT (2004): ACCEPTED with a :class:`TrackPointRequest`, or DENIED and why."""
+    """MAV_CMD_CAMERA_TRACK_POINT (2004): ACCEPTED with a :class:`TrackPointRequest`, or DENIED and why.
+
+    The point and radius are the stream's (``cfg.tracking_placement``), the request's the image's."""
     x, y, radius, cam = cmd.param(1), cmd.param(2), cmd.param(3), cmd.param(4)
     if not camera_id_ok(cfg, cam):
         return Reply(MavResult.DENIED, reason=f"target camera id {cam} is not ours")
@@ -100,6 +107,15 @@ def track_point(cfg: CameraConfig, cmd: CommandIn, now_us: int) -> Reply:
         return Reply(MavResult.DENIED, reason=f"point ({x}, {y}) outside 0..1")
     if not (math.isnan(radius) or unit(radius)):
         return Reply(MavResult.DENIED, reason=f"radius {radius} outside 0..1")
+    placement = cfg.tracking_placement
+    if placement is not None:
+        sx, sy = x, y
+        x, y = placement.stream_norm_to_image_norm(sx, sy)
+        if not (unit(x) and unit(y)):
+            return Reply(MavResult.DENIED, reason=f"point ({sx}, {sy}) lies outside the camera's image "
+                                                  "(on the stream's letterbox bar)")
+        if not math.isnan(radius):
+            radius = min(1.0, placement.stream_width_to_image_width(radius))
     r = cfg.default_point_radius if math.isnan(radius) else radius
     w_img, h_img = cfg.resolution_h_px, cfg.resolution_v_px
     r_px = r * w_img
@@ -115,12 +131,19 @@ def track_point(cfg: CameraConfig, cmd: CommandIn, now_us: int) -> Reply:
 
 
 def track_rectangle(cfg: CameraConfig, cmd: CommandIn, now_us: int) -> Reply:
-    """MAV_CMD_CAMERA_TRACK_RECTANGLE (2005): ACCEPTED with a :class:`TrackRectangleRequest`, or DENIED."""
+    """MAV_CMD_CAMERA_TRACK_RECTANGLE (2005): ACCEPTED with a :class:`TrackRectangleRequest`, or DENIED.
+
+    The corners are the stream's (``cfg.tracking_placement``); the request's are the image's, the
+    rectangle clipped to the image (a part on a letterbox bar is not in the image)."""
     tlx, tly, brx, bry, cam = cmd.params[:5]
     if not camera_id_ok(cfg, cam):
         return Reply(MavResult.DENIED, reason=f"target camera id {cam} is not ours")
     if not all(unit(v) for v in (tlx, tly, brx, bry)):
         return Reply(MavResult.DENIED, reason=f"rectangle {tlx, tly, brx, bry} outside 0..1")
+    placement = cfg.tracking_placement
+    if placement is not None:
+        tlx, tly = (clip_unit(v) for v in placement.stream_norm_to_image_norm(tlx, tly))
+        brx, bry = (clip_unit(v) for v in placement.stream_norm_to_image_norm(brx, bry))
     w_px = (brx - tlx) * cfg.resolution_h_px
     h_px = (bry - tly) * cfg.resolution_v_px
     if min(w_px, h_px) < cfg.min_target_px:

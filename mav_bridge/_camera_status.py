@@ -1,4 +1,5 @@
-"""The camera component's own messages: CAMERA_INFORMATION (259) from its configuration, the
+"""The camera component's own messages: CAMERA_INFORMATION (259) from its configuration,
+VIDEO_STREAM_INFORMATION (269) / VIDEO_STREAM_STATUS (270) of its video streams, the
 CAMERA_TRACKING_IMAGE_STATUS (275) and CAMERA_TRACKING_GEO_STATUS (276) built from the latest tracker
 state, and the pacing of those two streams (token bucket, see ``CameraConfig.stream_burst``).
 
@@ -18,10 +19,14 @@ from mav_bridge.messages import (
     MavMessage,
     TrackingMode,
     TrackingStatusFlags,
+    VideoStreamStatusFlags,
     camera_information,
     tracking_geo_status,
     tracking_image_status,
+    video_stream_information,
+    video_stream_status,
 )
+from mav_bridge.video import Placement, VideoStream
 
 if TYPE_CHECKING:
     from mav_bridge.camera import CameraConfig
@@ -101,8 +106,34 @@ def camera_information_of(cfg: CameraConfig, *, time_boot_ms: int) -> MavMessage
     )
 
 
-def image_status(track: TrackStatusInput | None) -> MavMessage:
-    """CAMERA_TRACKING_IMAGE_STATUS for the latest tracker state (``None``: none yet, idle)."""
+def video_flags(stream: VideoStream, *, running: bool) -> VideoStreamStatusFlags:
+    flags = VideoStreamStatusFlags.RUNNING if running else VideoStreamStatusFlags.NONE
+    return flags | VideoStreamStatusFlags.THERMAL if stream.thermal else flags
+
+
+def video_information_of(stream: VideoStream, *, stream_id: int, count: int, running: bool) -> MavMessage:
+    """VIDEO_STREAM_INFORMATION of ``stream``, the ``stream_id``-th (from 1) of ``count``."""
+    return video_stream_information(
+        stream_id=stream_id, count=count, stream_type=stream.stream_type,
+        flags=video_flags(stream, running=running), framerate_hz=stream.framerate_hz,
+        resolution_h_px=stream.width_px, resolution_v_px=stream.height_px, bitrate_bps=stream.bitrate_bps,
+        rotation_deg=stream.rotation_deg, hfov_deg=round(stream.hfov_deg), name=stream.name,
+        uri=stream.uri, encoding=stream.encoding)
+
+
+def video_status_of(stream: VideoStream, *, stream_id: int, count: int, running: bool) -> MavMessage:
+    """VIDEO_STREAM_STATUS of ``stream`` (``count`` is not in the message; same signature as
+    :func:`video_information_of`)."""
+    del count
+    return video_stream_status(
+        stream_id=stream_id, flags=video_flags(stream, running=running), framerate_hz=stream.framerate_hz,
+        resolution_h_px=stream.width_px, resolution_v_px=stream.height_px, bitrate_bps=stream.bitrate_bps,
+        rotation_deg=stream.rotation_deg, hfov_deg=round(stream.hfov_deg))
+
+
+def image_status(track: TrackStatusInput | None, placement: Placement | None = None) -> MavMessage:
+    """CAMERA_TRACKING_IMAGE_STATUS for the latest tracker state (``None``: none yet, idle), its
+    geometry mapped from the tracker's image to the stream ``placement`` describes (``None``: as is)."""
     t = track
     if t is None or t.state in _NOT_TRACKING:
         return no_target(TrackingStatusFlags.IDLE)
@@ -110,7 +141,7 @@ def image_status(track: TrackStatusInput | None) -> MavMessage:
         return no_target(TrackingStatusFlags.ERROR)
     flags = active_flags(t.state)
     if t.mode is TrackingMode.RECTANGLE and t.box_norm is not None:
-        x, y, w, h = t.box_norm
+        x, y, w, h = t.box_norm if placement is None else placement.image_box_norm_to_stream_norm(t.box_norm)
         rect = (clip01(x), clip01(y), clip01(x + w), clip01(y + h))
         return tracking_image_status(status=flags, mode=TrackingMode.RECTANGLE,
                                      target_data=_IN_STATUS, rect=rect)
@@ -121,7 +152,12 @@ def image_status(track: TrackStatusInput | None) -> MavMessage:
         px, py = bx + bw / 2, by + bh / 2
     else:  # excluded by TrackStatusInput validation
         return no_target(TrackingStatusFlags.ERROR)
-    radius = math.nan if t.radius_norm is None else min(1.0, t.radius_norm)
+    if placement is not None:
+        px, py = placement.image_norm_to_stream_norm(px, py)
+    radius_img = t.radius_norm
+    if radius_img is not None and placement is not None:
+        radius_img = placement.image_width_to_stream_width(radius_img)
+    radius = math.nan if radius_img is None else min(1.0, radius_img)
     return tracking_image_status(status=flags, mode=TrackingMode.POINT, target_data=_IN_STATUS,
                                  point=(clip01(px), clip01(py)), radius=radius)
 

@@ -54,6 +54,8 @@ class MsgId(enum.IntEnum):
     FOLLOW_TARGET = 144
     LANDING_TARGET = 149
     CAMERA_INFORMATION = 259
+    VIDEO_STREAM_INFORMATION = 269
+    VIDEO_STREAM_STATUS = 270
     CAMERA_TRACKING_IMAGE_STATUS = 275
     CAMERA_TRACKING_GEO_STATUS = 276
     GIMBAL_MANAGER_STATUS = 281
@@ -71,6 +73,8 @@ class MavCmd(enum.IntEnum):
     CAMERA_TRACK_POINT = 2004
     CAMERA_TRACK_RECTANGLE = 2005
     CAMERA_STOP_TRACKING = 2010
+    REQUEST_VIDEO_STREAM_INFORMATION = 2504  # superseded by REQUEST_MESSAGE(269); QGC still sends it
+    REQUEST_VIDEO_STREAM_STATUS = 2505       # superseded by REQUEST_MESSAGE(270)
 
 
 class MavResult(enum.IntEnum):
@@ -85,6 +89,7 @@ class MavResult(enum.IntEnum):
 
 
 class CameraCapFlags(enum.IntFlag):
+    HAS_VIDEO_STREAM = 256
     HAS_TRACKING_POINT = 512
     HAS_TRACKING_RECTANGLE = 1024
     HAS_TRACKING_GEO_STATUS = 2048
@@ -97,6 +102,31 @@ class TrackingStatusFlags(enum.IntFlag):
     ACTIVE = 1
     ERROR = 2
     COASTING = 8
+
+
+class VideoStreamType(enum.IntEnum):
+    """VIDEO_STREAM_TYPE: how a ground station reaches a stream (VIDEO_STREAM_INFORMATION.type)."""
+
+    RTSP = 0        # uri: the RTSP URL the ground station connects to
+    RTPUDP = 1      # uri: the UDP port the ground station listens on (the camera sends to it)
+    TCP_MPEG = 2    # uri: the TCP URL to connect to
+    MPEG_TS = 3     # uri: the UDP port the ground station listens on
+
+
+class VideoStreamEncoding(enum.IntEnum):
+    """VIDEO_STREAM_ENCODING (VIDEO_STREAM_INFORMATION.encoding, an extension field)."""
+
+    UNKNOWN = 0
+    H264 = 1
+    H265 = 2
+
+
+class VideoStreamStatusFlags(enum.IntFlag):
+    """VIDEO_STREAM_STATUS_FLAGS (a bitmask; 0: the stream is not running)."""
+
+    NONE = 0
+    RUNNING = 1
+    THERMAL = 2
 
 
 class TrackingMode(enum.IntEnum):

@@ -21,6 +21,9 @@ from mav_bridge._msg_defs import (
     MavResult,
     TrackingMode,
     TrackingStatusFlags,
+    VideoStreamEncoding,
+    VideoStreamStatusFlags,
+    VideoStreamType,
 )
 
 
@@ -74,6 +77,31 @@ def camera_information(*, time_boot_ms: int, vendor_name: str, model_name: str, 
         firmware_version, focal_length_mm, sensor_size_h_mm, sensor_size_v_mm,
         resolution_h_px, resolution_v_px, 0, flags, 0, cam_definition_uri.encode("utf-8")[:140],
         gimbal_device_id, 0,
+    )
+    return msg
+
+
+def video_stream_information(*, stream_id: int, count: int, stream_type: VideoStreamType,
+                             flags: VideoStreamStatusFlags, framerate_hz: float, resolution_h_px: int,
+                             resolution_v_px: int, bitrate_bps: int, rotation_deg: int, hfov_deg: int,
+                             name: str, uri: str, encoding: VideoStreamEncoding) -> MavMessage:
+    """VIDEO_STREAM_INFORMATION (269): one stream of ``count`` (ids from 1); ``name`` and ``uri``
+    are cut to their fields (32 and 160 bytes, NUL-padded); ``camera_device_id`` 0 (a MAVLink camera)."""
+    msg: MavMessage = _mav.MAVLink_video_stream_information_message(
+        stream_id, count, int(stream_type), int(flags), framerate_hz, resolution_h_px, resolution_v_px,
+        bitrate_bps, rotation_deg, hfov_deg, name.encode("utf-8")[:32], uri.encode("utf-8")[:160],
+        int(encoding), 0,
+    )
+    return msg
+
+
+def video_stream_status(*, stream_id: int, flags: VideoStreamStatusFlags, framerate_hz: float,
+                        resolution_h_px: int, resolution_v_px: int, bitrate_bps: int, rotation_deg: int,
+                        hfov_deg: int) -> MavMessage:
+    """VIDEO_STREAM_STATUS (270) of one stream (``camera_device_id`` 0)."""
+    msg: MavMessage = _mav.MAVLink_video_stream_status_message(
+        stream_id, int(flags), framerate_hz, resolution_h_px, resolution_v_px, bitrate_bps,
+        rotation_deg, hfov_deg, 0,
     )
     return msg
 

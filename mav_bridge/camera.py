@@ -15,8 +15,18 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
   is ignored rather than answered UNSUPPORTED, so we never race the autopilot's ACK for e.g. an ARM
   broadcast; directly addressed unknown commands get UNSUPPORTED.
 * REQUEST_MESSAGE(259) and legacy REQUEST_CAMERA_INFORMATION(521) → ACK ACCEPTED, then
-  CAMERA_INFORMATION. REQUEST_MESSAGE(275/276/0) one-shots. SET_MESSAGE_INTERVAL(275/276): -1 off,
-  0 our default interval, >0 that interval in µs within [min, max]; anything else DENIED.
+  CAMERA_INFORMATION. REQUEST_MESSAGE(275/276/0) one-shots.
+* Video streams (``video_streams``, ids from 1 in order; CAMERA_INFORMATION then carries
+  HAS_VIDEO_STREAM): REQUEST_MESSAGE(269 / 270, param2 = stream id, 0 or NaN = all) and the legacy
+  REQUEST_VIDEO_STREAM_INFORMATION(2504) / _STATUS(2505) (param1 = stream id) → ACK ACCEPTED,
+  then one VIDEO_STREAM_INFORMATION / VIDEO_STREAM_STATUS per stream; an id we do not have →
+  DENIED, no streams configured → UNSUPPORTED (both ignored when broadcast).
+* Coordinates: TRACK_* commands and CAMERA_TRACKING_IMAGE_STATUS are normalised to the first
+  stream's picture; where that is the tracker's image scaled, letterboxed or cropped
+  (:class:`mav_bridge.video.Placement`) they are mapped to and from the tracker's image here, so
+  requests and track inputs are always normalised to the tracker's image.
+* SET_MESSAGE_INTERVAL(275/276): -1 off, 0 our default interval, >0 that interval in µs within
+  [min, max]; anything else DENIED.
 * TRACK_POINT / TRACK_RECTANGLE / STOP_TRACKING: Target Camera ID NaN, 0 or our compid; normalised
   geometry in 0..1 (origin top-left), top-left before bottom-right, a target at least
   ``min_target_px`` (2) wide and high inside the image (a point: its radius, or
@@ -57,7 +67,15 @@ from mav_bridge._camera_commands import (
     track_point,
     track_rectangle,
 )
-from mav_bridge._camera_status import Stream, advance, camera_information_of, geo_status, image_status
+from mav_bridge._camera_status import (
+    Stream,
+    advance,
+    camera_information_of,
+    geo_status,
+    image_status,
+    video_information_of,
+    video_status_of,
+)
 from mav_bridge._camera_types import (
     GeoStatusInput,
     OperatorRequest,
@@ -80,6 +98,7 @@ from mav_bridge.messages import (
     command_ack,
     heartbeat,
 )
+from mav_bridge.video import Placement, VideoStream
 
 __all__ = [
     "CameraComponent",
@@ -135,6 +154,9 @@ class CameraConfig:
     refusal_log_interval_us: int = 10_000_000
     """Refused commands are logged one line each for the first ``refusal_log_burst`` in an interval,
     then once per interval as a count (a flood of hostile commands must not flood the log)."""
+    video_streams: tuple[VideoStream, ...] = ()
+    """Video streams to advertise (ids 1, 2, ... in this order; empty: no HAS_VIDEO_STREAM). The
+    first one's ``placement`` is the frame TRACK_* commands and tracking statuses refer to."""
     stream_burst: float = 2.0
     """Streams are rate-limited by a token bucket (one token per interval, this many at most). A
     fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
@@ -163,12 +185,28 @@ class CameraConfig:
             raise ValueError("min_target_px, default_point_radius, refusal_log_* out of range")
         if not 1.0 <= self.stream_burst <= 10.0:
             raise ValueError(f"stream_burst must be in [1, 10], got {self.stream_burst}")
+        if len(self.video_streams) > 255:
+            raise ValueError(f"at most 255 video streams, got {len(self.video_streams)}")
+        for s in self.video_streams:
+            p = s.placement
+            if p is not None and (p.image_w, p.image_h) != (self.resolution_h_px, self.resolution_v_px):
+                raise ValueError(f"stream {s.name!r} places a {p.image_w}x{p.image_h} image, the camera's "
+                                 f"is {self.resolution_h_px}x{self.resolution_v_px}")
+
+    @property
+    def tracking_placement(self) -> Placement | None:
+        """Where the tracker's image lies in the picture TRACK_* coordinates refer to (the first
+        stream's; ``None``: they are the tracker's image itself)."""
+        p = self.video_streams[0].placement if self.video_streams else None
+        return None if p is None or p.is_identity else p
 
     @property
     def cap_flags(self) -> int:
         flags = CameraCapFlags.HAS_TRACKING_POINT | CameraCapFlags.HAS_TRACKING_RECTANGLE
         if self.advertise_geo_status:
             flags |= CameraCapFlags.HAS_TRACKING_GEO_STATUS
+        if self.video_streams:
+            flags |= CameraCapFlags.HAS_VIDEO_STREAM
         return int(flags)
 
 
@@ -208,6 +246,7 @@ class CameraComponent:
         self._geo: GeoStatusInput | None = None
         self._requests: collections.deque[OperatorRequest] = collections.deque()
         self._recent: dict[tuple[int, int, int], Recent] = {}
+        self._video_running = [True] * len(self.config.video_streams)
         self._handlers: dict[int, Handler] = {
             MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
             MavCmd.REQUEST_CAMERA_INFORMATION: self._cmd_request_camera_information,
@@ -215,6 +254,8 @@ class CameraComponent:
             MavCmd.CAMERA_TRACK_POINT: self._cmd_track_point,
             MavCmd.CAMERA_TRACK_RECTANGLE: self._cmd_track_rectangle,
             MavCmd.CAMERA_STOP_TRACKING: self._cmd_stop_tracking,
+            MavCmd.REQUEST_VIDEO_STREAM_INFORMATION: self._cmd_request_video_information,
+            MavCmd.REQUEST_VIDEO_STREAM_STATUS: self._cmd_request_video_status,
         }
 
     # ---------------------------------------------------------------------------- properties
@@ -259,6 +300,16 @@ class CameraComponent:
         stream = self._streams.get(msg_id)
         if stream is not None:
             stream.mark_fresh(t_us)
+
+    def set_video_running(self, stream_id: int, running: bool) -> None:
+        """Whether stream ``stream_id`` (from 1) is being sent now (VIDEO_STREAM_STATUS_FLAGS_RUNNING;
+        every stream starts as running)."""
+        if not 1 <= stream_id <= len(self._video_running):
+            raise ValueError(f"no video stream {stream_id} (have {len(self._video_running)})")
+        self._video_running[stream_id - 1] = running
+
+    def video_running(self, stream_id: int) -> bool:
+        return self._video_running[stream_id - 1]
 
     def drain_requests(self) -> list[OperatorRequest]:
         """Operator requests accepted since the last call, oldest first."""
@@ -411,13 +462,37 @@ class CameraComponent:
         if msg_id == MsgId.HEARTBEAT:
             return Reply(MavResult.ACCEPTED, (heartbeat(),))
         if msg_id == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
-            return Reply(MavResult.ACCEPTED, (image_status(self._track),))
+            return Reply(MavResult.ACCEPTED, (self._image_status(),))
+        if msg_id in (MsgId.VIDEO_STREAM_INFORMATION, MsgId.VIDEO_STREAM_STATUS):
+            return self._video_reply(msg_id, cmd.param(2), broadcast)
         if msg_id == MsgId.CAMERA_TRACKING_GEO_STATUS and self.config.advertise_geo_status:
             geo = geo_status(self._track, self._geo)
             if geo is None:
                 return Reply(MavResult.TEMPORARILY_REJECTED, reason="no target geolocation yet")
             return Reply(MavResult.ACCEPTED, (geo,))
         return None if broadcast else Reply(MavResult.UNSUPPORTED, reason=f"message {msg_id} not provided")
+
+    def _cmd_request_video_information(self, cmd: CommandIn, _now_us: int, broadcast: bool) -> Reply | None:
+        return self._video_reply(MsgId.VIDEO_STREAM_INFORMATION, cmd.param(1), broadcast)
+
+    def _cmd_request_video_status(self, cmd: CommandIn, _now_us: int, broadcast: bool) -> Reply | None:
+        return self._video_reply(MsgId.VIDEO_STREAM_STATUS, cmd.param(1), broadcast)
+
+    def _video_reply(self, msg_id: int, stream_param: float, broadcast: bool) -> Reply | None:
+        """VIDEO_STREAM_INFORMATION / _STATUS of stream ``stream_param`` (0: every stream)."""
+        streams = self.config.video_streams
+        if not streams:
+            return None if broadcast else Reply(MavResult.UNSUPPORTED, reason="no video stream")
+        # NaN is "unset" (MAVSDK sends REQUEST_MESSAGE(269) with every unused param NaN): all streams
+        sid = 0 if math.isnan(stream_param) else as_int(stream_param)
+        if sid is None or not 0 <= sid <= len(streams):
+            return None if broadcast else Reply(
+                MavResult.DENIED, reason=f"no video stream {stream_param} (have 1..{len(streams)})")
+        ids = range(1, len(streams) + 1) if sid == 0 else (sid,)
+        build = video_information_of if msg_id == MsgId.VIDEO_STREAM_INFORMATION else video_status_of
+        return Reply(MavResult.ACCEPTED, tuple(
+            build(streams[i - 1], stream_id=i, count=len(streams), running=self._video_running[i - 1])
+            for i in ids))
 
     def _cmd_request_camera_information(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
         if cmd.param(1) == 0:  # "0: No action"
@@ -478,7 +553,10 @@ class CameraComponent:
         boot = self._boot_us if self._boot_us is not None else now_us
         return camera_information_of(self.config, time_boot_ms=(now_us - boot) // 1000)
 
+    def _image_status(self) -> MavMessage:
+        return image_status(self._track, self.config.tracking_placement)
+
     def _build_stream_message(self, msg_id: int) -> MavMessage | None:
         if msg_id == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
-            return image_status(self._track)
+            return self._image_status()
         return geo_status(self._track, self._geo)

@@ -40,6 +40,9 @@ from mav_bridge._msg_defs import (
     MsgId,
     TrackingMode,
     TrackingStatusFlags,
+    VideoStreamEncoding,
+    VideoStreamStatusFlags,
+    VideoStreamType,
     dialect_name,
 )
 from mav_bridge._msg_defs import MAV_STATE_ACTIVE as MAV_STATE_ACTIVE  # noqa: PLC0414
@@ -79,6 +82,8 @@ from mav_bridge._msg_outbound import (
     landing_target,
     tracking_geo_status,
     tracking_image_status,
+    video_stream_information,
+    video_stream_status,
 )
 
 __all__ = [
@@ -105,6 +110,9 @@ __all__ = [
     "MsgId",
     "TrackingMode",
     "TrackingStatusFlags",
+    "VideoStreamEncoding",
+    "VideoStreamStatusFlags",
+    "VideoStreamType",
     "as_attitude",
     "as_command",
     "as_command_ack",
@@ -126,4 +134,6 @@ __all__ = [
     "landing_target",
     "tracking_geo_status",
     "tracking_image_status",
+    "video_stream_information",
+    "video_stream_status",
 ]

@@ -1,4 +1,4 @@
-"""``flightsvc bench``: event-simulator, tracker and whole-service benchmarks."""
+"""``flightsvc bench``: event-simulator, tracker, whole-service and video-cost benchmarks."""
 
 from __future__ import annotations
 
@@ -54,6 +54,19 @@ def _cmd_bench_service(args: argparse.Namespace) -> int:
     if args.json:
         report.write_json(Path(args.json))
         print(f"report → {args.json}")
+    return 0
+
+
+def _cmd_bench_video(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flightsvc.lab.bench_video import VideoBenchConfig, run_video_bench
+
+    w, h = args.size or (640, 480)
+    cfg = VideoBenchConfig(seconds=args.seconds, width=w, height=h, fps=args.fps, tracker=args.tracker,
+                           rounds=args.rounds, out_size=args.out_size)
+    report = asyncio.run(run_video_bench(cfg, progress=lambda line: print(line, flush=True)))
+    print("\n".join(report.lines()))
     return 0
 
 
@@ -122,3 +135,15 @@ def add_parser(sub: Any) -> None:
     b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_svc.set_defaults(func=_cmd_bench_service)
+    b_vid = bench_sub.add_parser(
+        "video", help="what [video] serve costs: frame→status p50/p99 and the encoder thread's CPU, "
+                      "video off and on back to back, the service in-process on a paced camera")
+    b_vid.add_argument("--seconds", type=float, default=15.0, help="measured window per run (default 15)")
+    b_vid.add_argument("--size", type=size_wh, metavar="WxH", help="camera size (default 640x480)")
+    b_vid.add_argument("--fps", type=float, default=30.0, help="camera rate (default 30)")
+    b_vid.add_argument("--out-size", dest="out_size", type=size_wh, metavar="WxH",
+                       help="served stream size (default: the camera's)")
+    b_vid.add_argument("--tracker", default="kcf", type=tracker_spec, metavar="TRACKER",
+                       help="tracker (default kcf: cheap, so the encoder's share shows)")
+    b_vid.add_argument("--rounds", type=int, default=2, help="runs of each mode, alternating (default 2)")
+    b_vid.set_defaults(func=_cmd_bench_video)

@@ -1,4 +1,11 @@
-"""``flightsvc eval``: trackers over sequences, OTB/Anti-UAV metrics, plots."""
+"""``flightsvc eval``: trackers over sequences, OTB/Anti-UAV metrics, plots.
+
+Where a sequence has absent frames (after frame 0) its row also carries the long-term absence
+metrics (:class:`perception.metrics.AbsenceScores`): in the table ``Abs%`` (absent frames with no
+target reported), ``Reacq`` (returns re-acquired at IoU >= 0.3 within 10 frames, of all returns)
+and ``FalseRe`` (false re-acquisitions: a box reported again after none, with IoU < 0.1); in
+``--json`` the counts and rates. The MEAN row pools the counts over the tracker's sequences.
+"""
 
 from __future__ import annotations
 
@@ -13,20 +20,52 @@ from flightsvc.cli._args import positive_int, tracker_spec
 from flightsvc.service.config import DEFAULT_TRACKER
 
 if TYPE_CHECKING:
-    pass
+    from perception.metrics import AbsenceScores
 
 log = logging.getLogger("flightsvc")
 
+Metrics = dict[str, float | int | None]
 
-def _format_table(rows: list[tuple[str, str, dict[str, float]]]) -> str:
-    head = f"{'sequence':<28} {'tracker':<13} {'AUC':>6} {'P@20':>6} {'SR0.5':>6} {'AntiUAV':>8} {'fps':>7}"
+
+def _absence_cells(m: Metrics) -> str:
+    if "absent_frames" not in m:
+        return f" {'-':>5} {'-':>7} {'-':>7}"
+    rate = m["absence_rate"]
+    pct = f"{100.0 * rate:5.1f}" if isinstance(rate, float) else f"{'-':>5}"
+    reacq = f"{m['reacquired']}/{m['returns']}" if m["returns"] else "-"
+    return f" {pct} {reacq:>7} {m['false_reacquisitions']!s:>7}"
+
+
+def _format_table(rows: list[tuple[str, str, Metrics]]) -> str:
+    absence = any("absent_frames" in m for _, _, m in rows)
+    ws = max([28, *(len(seq) for seq, _, _ in rows)])
+    wt = max([13, *(len(trk) for _, trk, _ in rows)])
+    head = f"{'sequence':<{ws}} {'tracker':<{wt}} {'AUC':>6} {'P@20':>6} {'SR0.5':>6} {'AntiUAV':>8}"
+    if absence:
+        head += f" {'Abs%':>5} {'Reacq':>7} {'FalseRe':>7}"
+    head += f" {'fps':>7}"
     lines = [head, "-" * len(head)]
     for seq, trk, m in rows:
-        lines.append(
-            f"{seq:<28} {trk:<13} {m['auc']:6.3f} {m['precision_20']:6.3f} "
-            f"{m['success_rate']:6.3f} {m['antiuav_acc']:8.3f} {m['fps']:7.1f}"
-        )
+        line = (f"{seq:<{ws}} {trk:<{wt}} {m['auc']:6.3f} {m['precision_20']:6.3f} "
+                f"{m['success_rate']:6.3f} {m['antiuav_acc']:8.3f}")
+        if absence:
+            line += _absence_cells(m)
+        lines.append(f"{line} {m['fps']:7.1f}")
     return "\n".join(lines)
+
+
+def _absence_dict(a: AbsenceScores | None) -> Metrics:
+    """The absence columns of one row: counts, and rates (``None`` where undefined)."""
+    if a is None or a.absent_frames == 0:
+        return {}
+    return {
+        "absent_frames": a.absent_frames, "absent_no_box": a.absent_no_box,
+        "absence_rate": a.absence_rate,
+        "returns": a.returns, "reacquired": a.reacquired,
+        "reacquisition_rate": a.reacquisition_rate if a.returns else None,
+        "reacquisition_events": a.reacquisition_events,
+        "false_reacquisitions": a.false_reacquisitions,
+    }
 
 
 def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
@@ -47,7 +86,7 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
         write_predictions,
     )
     from flightsvc.trackers import make_tracker
-    from perception.metrics import SequenceScores, mean_scores
+    from perception.metrics import SequenceScores, mean_scores, sum_absence_scores
 
     # One core by default, as on the companion computer: the fps column then means what it says,
     # and two evals side by side on a 2-core machine do not oversubscribe it (which made the
@@ -55,7 +94,7 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
     seqs = discover_sequences(seq_paths)
-    rows: list[tuple[str, str, dict[str, float]]] = []
+    rows: list[tuple[str, str, Metrics]] = []
     per_tracker: dict[str, list[SequenceScores]] = {t: [] for t in trackers}
     fps: dict[str, list[float]] = {t: [] for t in trackers}
     runs: dict[str, list[SequenceRun]] = {t: [] for t in trackers}
@@ -66,14 +105,17 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
                 run = run_tracker(seq, make_tracker(name), progress=bar.update)
                 if out_dir is not None:
                     write_predictions(out_dir / name / f"{seq.name}.txt", run.boxes)
-                m = {**_scores_dict(run.scores), "fps": run.fps}
+                m: Metrics = {**_scores_dict(run.scores), **_absence_dict(run.absence),
+                              "fps": run.fps}
                 rows.append((seq.name, name, m))
                 per_tracker[name].append(run.scores)
                 fps[name].append(run.fps)
                 runs[name].append(run)
     for name in trackers:
         mean = _scores_dict(mean_scores(per_tracker[name]))
-        rows.append(("MEAN", name, {**mean, "fps": float(np.mean(fps[name]))}))
+        pooled = sum_absence_scores([r.absence for r in runs[name] if r.absence is not None])
+        rows.append(("MEAN", name, {**mean, **_absence_dict(pooled),
+                                    "fps": float(np.mean(fps[name]))}))
     print(_format_table(rows))
     paired: list[dict[str, object]] = []
     best_json: dict[str, object] | None = None
@@ -97,7 +139,7 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
             "best_of": best_json}
 
 
-def _scores_dict(scores: object) -> dict[str, float]:
+def _scores_dict(scores: object) -> Metrics:
     keys = ("auc", "precision_20", "norm_precision", "success_rate", "antiuav_acc")
     return {k: float(getattr(scores, k)) for k in keys}
 
@@ -118,8 +160,10 @@ def add_parser(sub: Any) -> None:
                     help="sequence dirs/videos in any supported layout, or parents holding many")
     ev.add_argument("--tracker", action="append", type=tracker_spec, metavar="TRACKER",
                     help=f"tracker to run (repeatable; default {DEFAULT_TRACKER}): fusion, fusion-star, "
-                         "csrt, kcf, frames, events, or a *-random variant; NAME:key=value,... sets "
-                         "FusionConfig fields, e.g. fusion-random:fusion=responses,interp=0.02")
+                         "csrt, kcf, frames, events, or a *-random variant (the fusion ones inside the "
+                         "long-term layer); NAME:group.key=value,... sets options of the groups dcf, "
+                         "net, fusion, box, longterm, e.g. fusion:dcf.interp=0.02,longterm.enabled=false "
+                         "(`flightsvc config show --tracker NAME` lists them all)")
     ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
     ev.add_argument("--json", help="write the metrics table as JSON")
     ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")

@@ -50,7 +50,7 @@ def run_config(args: argparse.Namespace) -> Config:
         "mavlink.signing_key_file": args.signing_key_file,
         "mavlink.allow_sysids": tuple(args.allow_sysid) if args.allow_sysid else None,
         "tracker.name": args.tracker, "mqtt.url": args.mqtt, "record.dir": args.record,
-        "source.driver": args.source, "metrics.listen": args.metrics,
+        "source.driver": args.source, "metrics.listen": args.metrics, "video.mode": args.video,
     }
     options: dict[str, object] = {
         input_option(driver): args.input, "seed": args.seed, "fps": args.fps,
@@ -214,6 +214,10 @@ def add_run_options(run: argparse.ArgumentParser) -> None:
     run.add_argument("--metrics", metavar="HOST:PORT",
                      help="serve Prometheus metrics on http://HOST:PORT/metrics, e.g. "
                           "127.0.0.1:9108 or [::1]:9108 [metrics.listen] (default: off)")
+    run.add_argument("--video", choices=["off", "passthrough", "serve"],
+                     help="video stream for the ground station [video.mode]: passthrough advertises "
+                          "[video] uri; serve sends H.264/RTP with the overlay to [video] host:port "
+                          "(default udp://127.0.0.1:5600)")
     run.add_argument("--signing-key-file", metavar="PATH",
                      help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase "
                           "(default: $FLIGHTSVC_MAVLINK_KEY; unset = no signing)")

@@ -34,6 +34,18 @@ def _shipped_box_weights_name() -> str:
     return SHIPPED_BOX_WEIGHTS
 
 
+def _verifier_train_defaults() -> Any:
+    from flightsvc.lab.train_verifier import VerifierTrainConfig
+
+    return VerifierTrainConfig()
+
+
+def _shipped_verifier_weights_name() -> str:
+    from flightsvc.trackers import SHIPPED_VERIFIER_WEIGHTS
+
+    return SHIPPED_VERIFIER_WEIGHTS
+
+
 def _shipped_weights_name() -> str:
     from flightsvc.trackers import SHIPPED_WEIGHTS
 
@@ -94,6 +106,41 @@ def _cmd_train_boxnet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_verifier(args: argparse.Namespace) -> int:
+    from flightsvc.lab.train import write_weights_bytes
+    from flightsvc.lab.train_verifier import VerifierTrainConfig, train_verifier
+    from perception.tracking.longterm.verifier_net import dumps_verifier
+
+    cfg = VerifierTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
+                              val_sequences=args.val_sequences, max_sequences=args.max_sequences,
+                              workers=args.workers, minutes=args.minutes)
+    command = (f"flightsvc train verifier --steps {args.steps} --seed {args.seed} "
+               f"--seed-sets {args.seed_sets} --val-sequences {args.val_sequences}"
+               + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + (f" --heldout {args.heldout}" if args.heldout is not None else "")
+               + f" --minutes {args.minutes:g} --out {args.out}")
+    t0 = time.perf_counter()
+    net, prov = train_verifier(cfg, command=command, heldout=args.heldout, show_progress=not args.quiet,
+                               bank_cache=Path(args.bank_cache) if args.bank_cache else None,
+                               progress=None if args.quiet else log.info)
+    out = Path(args.out)
+    data = dumps_verifier(net, prov)
+    write_weights_bytes(out, data)
+    metrics = prov["metrics"]
+    print(f"trained {prov['steps_done']} steps on {sum(prov['clips'].values())} clips "
+          f"({len(prov['sequences'])} {prov['data_suite']} sequences); threshold {metrics['threshold']:.3f}")
+    tables = [("validation", metrics["validation"])]
+    if "heldout" in metrics:
+        tables.append((f"held out ({metrics['heldout_suite']})", metrics["heldout"]))
+    for title, table in tables:
+        print(f"{title}: verifier  AUC target/hard  AUC target/absent  threshold  TPR  TNR hard  bal. acc.")
+        for name, row in table.items():
+            print(f"  {name:<17} {row['auc_hard']:.3f}  {row['auc_absent']:.3f}  {row['threshold']:.3f}  "
+                  f"{row['tpr']:.3f}  {row['tnr_hard']:.3f}  {row['balanced_accuracy_hard']:.3f}")
+    print(f"{time.perf_counter() - t0:.0f} s → {out} ({len(data)} bytes)")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``train`` command group to the top-level subparsers."""
     train = sub.add_parser("train", help="train models")
@@ -144,3 +191,30 @@ def add_parser(sub: Any) -> None:
                        help="weights file to write (default: the shipped file)")
     t_box.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     t_box.set_defaults(func=_cmd_train_boxnet)
+    ver = _verifier_train_defaults()
+    t_ver = train_sub.add_parser(
+        "verifier", help="target/background training of the long-term layer's dual-input verifier on "
+                         "hdr-train clips with events (one torch thread)")
+    t_ver.add_argument("--steps", type=positive_int, default=ver.steps,
+                       help=f"AdamW steps (default {ver.steps})")
+    t_ver.add_argument("--seed", type=int, default=0)
+    t_ver.add_argument("--seed-sets", dest="seed_sets", type=seed_sets, default=ver.seed_sets,
+                       help=f"hdr-train seed sets to render, the last held out (default {ver.seed_sets})")
+    t_ver.add_argument("--val-sequences", dest="val_sequences", type=positive_int, default=ver.val_sequences,
+                       help="scenarios of the last seed set used for validation and the threshold "
+                            f"(default {ver.val_sequences})")
+    t_ver.add_argument("--max-sequences", dest="max_sequences", type=positive_int,
+                       help="only the first N hdr-train scenarios per seed set (smoke runs)")
+    t_ver.add_argument("--heldout", metavar="SUITE",
+                       help="after training, report the verifiers on this evaluation suite (e.g. hdr-dev) "
+                            "at the validation thresholds; stored in the provenance, never used to choose")
+    t_ver.add_argument("--workers", type=positive_int, default=ver.workers,
+                       help=f"rendering processes (default {ver.workers}; the result does not depend on it)")
+    t_ver.add_argument("--minutes", type=float, default=ver.minutes,
+                       help=f"time cap on the optimisation (default {ver.minutes:g})")
+    t_ver.add_argument("--out", default=f"perception/tracking/weights/{_shipped_verifier_weights_name()}",
+                       help="weights file to write (default: the shipped file)")
+    t_ver.add_argument("--bank-cache", dest="bank_cache",
+                       help="npz cache of the rendered clips (reused when the data settings match)")
+    t_ver.add_argument("-q", "--quiet", action="store_true", help="no progress bar or lines")
+    t_ver.set_defaults(func=_cmd_train_verifier)

@@ -8,7 +8,8 @@ Sections and keys (a missing section or key takes its default; no file at all gi
                 signing_key_file (path), allow_sysids = [] (empty: any)
     [source]    driver = "synthetic", [source.options] (passed to the driver as keywords)
     [tracker]   name = "fusion" (a registry name, or NAME:key=value,...),
-                [tracker.options] (typed tracker options, :mod:`flightsvc.trackers`)
+                [tracker.options.dcf|net|fusion|box|longterm] (typed tracker options by group,
+                :mod:`flightsvc.trackers.options`; the flat [tracker.options] keys of before too)
     [gimbal]    rate_hz = 25.0 (20..50), kp = 4.0, ki = 1.5, kd = 0.1, max_integral_rate_rad_s = 0.8,
                 max_rate_deg_s = 50.0, release_after_lost_s = 3.0
     [mqtt]      url ("mqtt://host:1883" | "mqtts://host:8883" (TLS); default: MQTT off),
@@ -32,8 +33,8 @@ converted to the field's type. Any unknown or removed key, wrong type or out-of-
 raises :class:`~flightsvc.errors.ConfigError` naming the full dotted key, the value and what is
 allowed. :func:`dump_toml` prints the effective configuration (``flightsvc config show``), with
 the tracker's effective options as comments; it parses back to an equal ``Config``.
-:func:`component_config`, :func:`mqtt_config`, :func:`metrics_endpoint` and :func:`log_settings`
-build what the consumers take.
+:func:`component_config`, :func:`mqtt_config`, :func:`metrics_endpoint`, :func:`video_config` and
+:func:`log_settings` build what the consumers take.
 
 The package: :mod:`~flightsvc.config.schema` (the section structs and :class:`Config`),
 :mod:`~flightsvc.config.decode` (TOML, validation, error messages, overrides, :func:`dump_toml`),
@@ -43,7 +44,13 @@ The package: :mod:`~flightsvc.config.schema` (the section structs and :class:`Co
 from __future__ import annotations
 
 from flightsvc.config.decode import apply_overrides, dump_toml, load_config, parse_config
-from flightsvc.config.runtime import component_config, log_settings, metrics_endpoint, mqtt_config
+from flightsvc.config.runtime import (
+    component_config,
+    log_settings,
+    metrics_endpoint,
+    mqtt_config,
+    video_config,
+)
 from flightsvc.config.schema import (
     REMOVED_KEYS,
     Config,
@@ -56,6 +63,7 @@ from flightsvc.config.schema import (
     RecordConfig,
     SourceConfig,
     TrackerConfig,
+    VideoConfig,
 )
 from flightsvc.errors import ConfigError
 
@@ -72,6 +80,7 @@ __all__ = [
     "RecordConfig",
     "SourceConfig",
     "TrackerConfig",
+    "VideoConfig",
     "apply_overrides",
     "component_config",
     "dump_toml",
@@ -80,4 +89,5 @@ __all__ = [
     "metrics_endpoint",
     "mqtt_config",
     "parse_config",
+    "video_config",
 ]

@@ -14,7 +14,7 @@ from typing import Any
 import msgspec
 import tomli_w
 
-from flightsvc.config.runtime import metrics_endpoint, mqtt_config
+from flightsvc.config.runtime import metrics_endpoint, mqtt_config, video_config
 from flightsvc.config.schema import _INFO, _SECTIONS, REMOVED_KEYS, Config, TrackerConfig
 from flightsvc.errors import ConfigError
 
@@ -199,10 +199,10 @@ def _validate(cfg: Config) -> Config:
     except TrackerOptionError as exc:
         raise ConfigError("tracker.name" if exc.key is None else f"tracker.options.{exc.key}",
                           str(exc)) from None
-    if options != dict(t.options) or any(type(v) is not type(t.options[k]) for k, v in options.items()):
-        cfg = msgspec.structs.replace(cfg, tracker=TrackerConfig(name=t.name, options=options))
+    cfg = msgspec.structs.replace(cfg, tracker=TrackerConfig(name=t.name, options=options))
     mqtt_config(cfg)
     metrics_endpoint(cfg)
+    video_config(cfg)
     return cfg
 
 
@@ -275,11 +275,12 @@ def _data(config: Config) -> dict[str, dict[str, Any]]:
 def apply_overrides(config: Config, overrides: Mapping[str, object]) -> Config:
     """A new ``Config`` with dotted keys replaced: ``{"mavlink.url": "udpin://...",
     "gimbal.rate_hz": "30", "source.options.input": "/dev/video2", "tracker.name": "frames",
-    "tracker.options.interp": "0.02"}``. Strings are converted to the field's type
+    "tracker.options.dcf.interp": "0.02"}`` (a tracker option's key as in a spec: ``group.name``, or
+    a flat key of before). Strings are converted to the field's type
     (``""``/``"none"`` unsets an optional field, ``"auto"`` the flavour); other values must already
     have the right type. A new ``tracker.name`` (a name or ``NAME:key=value,...``) replaces the
     tracker options too."""
-    from flightsvc.trackers import TrackerOptionError, tracker_options
+    from flightsvc.trackers import TrackerOptionError, merge_options, tracker_options
 
     data = _data(config)
     for dotted, given in sorted(overrides.items(), key=lambda kv: kv[0] != "tracker.name"):
@@ -298,7 +299,7 @@ def apply_overrides(config: Config, overrides: Mapping[str, object]) -> Config:
                 typed = tracker_options(name, {key: given}, strings=isinstance(given, str))
             except TrackerOptionError as exc:
                 raise ConfigError(dotted, str(exc)) from None
-            data["tracker"]["options"][key] = typed[key]
+            data["tracker"]["options"] = merge_options(data["tracker"]["options"], typed)
             continue
         fields = {f.name: f.type for f in _SECTIONS[sec].fields}
         if len(parts) != 2 or parts[1] not in fields:
@@ -319,7 +320,8 @@ def apply_overrides(config: Config, overrides: Mapping[str, object]) -> Config:
 def dump_toml(config: Config, *, show_secrets: bool = False) -> str:
     """The effective configuration as TOML: unset optional fields appear as comments, the MQTT
     password as ``# password = <hidden>`` unless ``show_secrets``, and after ``[tracker]`` every
-    option the tracker runs with (:func:`flightsvc.trackers.effective_tracker_options`)."""
+    option the tracker runs with, as commented ``[tracker.options.GROUP]`` tables
+    (:func:`flightsvc.trackers.effective_tracker_options`)."""
     from flightsvc.trackers import effective_tracker_options
 
     chunks: list[str] = []
@@ -336,9 +338,10 @@ def dump_toml(config: Config, *, show_secrets: bool = False) -> str:
         if sec == "tracker":
             name = config.tracker.name
             effective = effective_tracker_options(name, config.tracker.options)
-            lines.append(f"# effective options of tracker {name!r} (preset and [tracker.options]):"
+            lines.append(f"# effective options of tracker {name!r} (preset and [tracker.options.*]):"
                          if effective else f"# tracker {name!r} takes no options")
-            lines += [f"#   {line}" for line in tomli_w.dumps(effective).splitlines()]
+            shown = tomli_w.dumps({"tracker": {"options": effective}}) if effective else ""
+            lines += [f"#   {line}" if line else "#" for line in shown.rstrip("\n").splitlines()]
         tables = {k: v for k, v in values.items() if isinstance(v, dict) and v}
         if tables:
             lines += ["", *tomli_w.dumps({sec: tables}).rstrip("\n").splitlines()]

@@ -1,5 +1,6 @@
 """What the consumers take, built from a :class:`~flightsvc.config.Config`: the component's
-settings, the MQTT client's, the Prometheus endpoint and the logging setup."""
+settings (its video stream's included), the MQTT client's, the Prometheus endpoint and the logging
+setup."""
 
 from __future__ import annotations
 
@@ -12,8 +13,14 @@ from flightsvc.errors import ConfigError
 from flightsvc.mqtt import MqttConfig as MqttClientConfig
 from flightsvc.service import ComponentConfig
 from flightsvc.stats import MetricsEndpoint
+from flightsvc.video import VideoConfig as VideoSettings
+from flightsvc.video import VideoConfigError, VideoMode
+from mav_bridge import Fit, VideoStreamEncoding
 
-__all__ = ["component_config", "log_settings", "metrics_endpoint", "mqtt_config"]
+__all__ = ["component_config", "log_settings", "metrics_endpoint", "mqtt_config", "video_config"]
+
+_ENCODINGS = {"h264": VideoStreamEncoding.H264, "h265": VideoStreamEncoding.H265,
+              "unknown": VideoStreamEncoding.UNKNOWN}
 
 # ------------------------------------------------------------------------------ the consumers
 
@@ -35,7 +42,25 @@ def component_config(config: Config) -> ComponentConfig:
         allowed_system_ids=frozenset(m.allow_sysids) if m.allow_sysids else None,
         release_after_lost_s=g.release_after_lost_s,
         health_interval_s=config.health.interval_s,
+        video=video_config(config),
     )
+
+
+def video_config(config: Config) -> VideoSettings:
+    """The video stream's settings from ``[video]`` (what one key cannot say, e.g. that
+    passthrough needs a ``uri``, is checked by :class:`flightsvc.video.VideoConfig` and named)."""
+    v = config.video
+    if v.preview and config.metrics.listen is None:
+        raise ConfigError("video.preview", "the preview is served beside /metrics: set metrics.listen "
+                                           "(e.g. 127.0.0.1:9108, or --metrics)")
+    try:
+        return VideoSettings(
+            mode=VideoMode(v.mode), uri=v.uri, host=v.host, port=v.port, width_px=v.width_px,
+            height_px=v.height_px, fit=Fit(v.fit), fps=v.fps, bitrate_kbps=v.bitrate_kbps,
+            overlay=v.overlay, name=v.name, encoding=_ENCODINGS[v.encoding], gop_s=v.gop_s,
+            preview=v.preview)
+    except VideoConfigError as exc:
+        raise ConfigError(f"video.{exc.field}", str(exc)) from None
 
 
 def mqtt_config(config: Config) -> MqttClientConfig | None:

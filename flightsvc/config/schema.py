@@ -32,6 +32,7 @@ __all__ = [
     "RecordConfig",
     "SourceConfig",
     "TrackerConfig",
+    "VideoConfig",
 ]
 
 _COMPONENT = ComponentConfig()
@@ -76,7 +77,12 @@ class MavlinkConfig(_Section, frozen=True):
 
 
 def _read_only(options: Mapping[str, Any]) -> Mapping[str, Any]:
-    return options if isinstance(options, types.MappingProxyType) else types.MappingProxyType(dict(options))
+    """``options`` as a read-only mapping, nested tables too."""
+    if isinstance(options, types.MappingProxyType) and not any(
+            isinstance(v, Mapping) and not isinstance(v, types.MappingProxyType) for v in options.values()):
+        return options
+    return types.MappingProxyType({k: _read_only(v) if isinstance(v, Mapping) else v
+                                   for k, v in options.items()})
 
 
 class SourceConfig(_Section, frozen=True):
@@ -92,7 +98,9 @@ class TrackerConfig(_Section, frozen=True):
     name: str = DEFAULT_TRACKER
     """A :data:`flightsvc.trackers.PRESETS` name; in a file also ``NAME:key=value,...``."""
     options: Mapping[str, Any] = {}
-    """Options over the preset, typed (:func:`flightsvc.trackers.tracker_options`; read-only)."""
+    """Options over the preset, nested by group (``{"dcf": {"interp": 0.02}}``: TOML
+    ``[tracker.options.dcf]``; the flat keys of before are read too), typed and in that one form
+    once decoded (:func:`flightsvc.trackers.tracker_options`; read-only)."""
 
     def __post_init__(self) -> None:
         msgspec.structs.force_setattr(self, "options", _read_only(self.options))
@@ -159,6 +167,41 @@ class MetricsConfig(_Section, frozen=True):
     ``None``: none."""
 
 
+_VIDEO = _COMPONENT.video
+VideoSize = Annotated[int, msgspec.Meta(ge=16, le=4096)]
+
+
+class VideoConfig(_Section, frozen=True):
+    """``[video]``: the stream advertised to the ground station (VIDEO_STREAM_INFORMATION) and, in
+    ``serve``, sent to it; defaults and the cross-field rules are :class:`flightsvc.video.VideoConfig`'s."""
+
+    mode: Literal["off", "passthrough", "serve"] = "off"
+    """``passthrough``: advertise ``uri``, the camera's own stream; ``serve``: H.264 over RTP/UDP of
+    the tracker's frames (with the overlay) to ``udp://host:port``."""
+    uri: str | None = _VIDEO.uri
+    """``passthrough``: ``rtsp://...``, ``tcp://...``, ``udp://HOST:PORT`` (RTP), ``mpegts://HOST:PORT``."""
+    host: str = _VIDEO.host
+    """``serve``: the ground station's address (QGroundControl listens on ``udp://0.0.0.0:5600``)."""
+    port: Annotated[int, msgspec.Meta(ge=1, le=65535)] = _VIDEO.port
+    width_px: VideoSize | None = _VIDEO.width_px
+    """Stream size (with ``height_px``); ``None``: the camera's frame size."""
+    height_px: VideoSize | None = _VIDEO.height_px
+    fit: Literal["letterbox", "stretch", "crop"] = "letterbox"
+    """How the tracker's frames fit a stream of another size (TRACK_* coordinates follow it)."""
+    fps: Annotated[float, msgspec.Meta(gt=0, le=240)] | None = _VIDEO.fps
+    """``serve``: at most this rate; ``None``: the camera's."""
+    bitrate_kbps: Annotated[int, msgspec.Meta(ge=0, le=1_000_000)] | None = _VIDEO.bitrate_kbps
+    """``serve``: the encoder's target (``None``: 2000); ``passthrough``: the camera's, if known."""
+    overlay: bool = _VIDEO.overlay
+    """``serve``: draw the box, the tracking state and a frame counter."""
+    name: str = _VIDEO.name
+    encoding: Literal["h264", "h265", "unknown"] = "h264"
+    """``passthrough``: the camera stream's encoding."""
+    gop_s: Annotated[float, msgspec.Meta(gt=0, le=60)] = _VIDEO.gop_s
+    preview: bool = _VIDEO.preview
+    """The browser preview at ``http://<metrics.listen>/preview/`` (needs ``metrics.listen``)."""
+
+
 class Config(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     mavlink: MavlinkConfig = msgspec.field(default_factory=MavlinkConfig)
     source: SourceConfig = msgspec.field(default_factory=SourceConfig)
@@ -169,6 +212,7 @@ class Config(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tr
     log: LogConfig = msgspec.field(default_factory=LogConfig)
     health: HealthConfig = msgspec.field(default_factory=HealthConfig)
     metrics: MetricsConfig = msgspec.field(default_factory=MetricsConfig)
+    video: VideoConfig = msgspec.field(default_factory=VideoConfig)
 
 
 _INFO = msgspec.inspect.type_info(Config)

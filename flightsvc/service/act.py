@@ -25,6 +25,7 @@ from typing import Protocol
 from flightsvc.drivers import CameraModel, GimbalFollower
 from flightsvc.replay import Playback
 from flightsvc.service.config import ComponentConfig
+from flightsvc.video import advertised_stream
 from mav_bridge import (
     CameraComponent,
     CameraConfig,
@@ -150,9 +151,13 @@ class Actuator:
         self.model = model
         self.out = out
         k = model.intrinsics
+        self.video_stream = advertised_stream(config.video, model)
+        """The stream VIDEO_STREAM_INFORMATION advertises (``None``: no video); TRACK_* commands are
+        in its coordinates."""
         self.component = CameraComponent(CameraConfig(
             component_id=config.component_id, system_id=config.system_id, resolution_h_px=k.width,
-            resolution_v_px=k.height, gimbal_device_id=1, allowed_system_ids=config.allowed_system_ids))
+            resolution_v_px=k.height, gimbal_device_id=1, allowed_system_ids=config.allowed_system_ids,
+            video_streams=(self.video_stream,) if self.video_stream is not None else ()))
         self.gimbal = GimbalController(dataclasses.replace(
             config.gimbal, component_id=config.component_id, system_id=config.system_id,
             flavour=config.flavour, hfov_rad=k.hfov_rad, vfov_rad=k.vfov_rad))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from flightsvc.video import VideoConfig
 from mav_bridge import GimbalConfig, GimbalFlavour
 
 __all__ = ["DEFAULT_TRACKER", "ComponentConfig"]
@@ -44,6 +45,8 @@ class ComponentConfig:
     history_frames: int = 36_000
     """:attr:`FlightService.records` keeps the last this many frames (30 min at 20 fps)."""
     health_interval_s: float = 1.0
+    video: VideoConfig = field(default_factory=VideoConfig)
+    """The video stream advertised to the ground station (and, ``serve``, sent to it): ``[video]``."""
     perception_threads: int | None = 1
     """Intra-op threads of the tracker's numerical library (torch), set when a tracker that uses
     it is built. One: the fusion tracker needs a few ms per frame, and more threads spinning

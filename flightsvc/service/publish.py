@@ -25,6 +25,7 @@ from perception.types import BoxNorm, TrackResult, TrackState
 if TYPE_CHECKING:
     from flightsvc.mqtt import MqttPublisher
     from flightsvc.service.recorder import RecorderThread
+    from flightsvc.service.video import VideoThread
 
 __all__ = ["HEARTBEAT_FRESH_S", "DropWatch", "Vitals", "collect_stats", "health", "mqtt_commands"]
 
@@ -53,6 +54,8 @@ class Vitals:
     gimbal: GimbalController | None = None
     autopilot_seen: bool = False
     tracker_errors: int = 0
+    video: VideoThread | None = None
+    """The served stream's encoder thread (``[video] mode = "serve"``)."""
 
     @property
     def tracker_state(self) -> TrackState:
@@ -92,6 +95,11 @@ def collect_stats(st: ServiceStats, v: Vitals, *, now_ns: int | None = None) -> 
     st.set_tracker_state(v.tracker_state)
     st.set_cpu_seconds("process", time.process_time())
     st.set_cpu_seconds("perception", v.perception_cpu_s)
+    if v.video is not None:
+        st.set_counter("video_encoded", v.video.encoded)
+        st.set_counter("video_dropped", v.video.dropped)
+        st.set_counter("video_errors", v.video.errors)
+        st.set_cpu_seconds("video", v.video.cpu_s)
     if isinstance(v.source, CpuAccountedSource):
         for part, seconds in v.source.cpu_seconds().items():
             st.set_cpu_seconds(f"source_{part}", seconds)

@@ -61,6 +61,9 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
     "mqtt_reconnects": "MQTT connections re-established after the first.",
     "commands": "Tracking commands handled (MAVLink and MQTT).",
     "recorder_dropped": "Items the recorder dropped because its queue was full.",
+    "video_encoded": "Pictures of the served video stream encoded and sent.",
+    "video_dropped": "Frames the video encoder skipped because it was behind (latest wins).",
+    "video_errors": "Served video frames whose composing, encoding or sending raised.",
 }
 
 _PREFIX: Final = "flightsvc_"

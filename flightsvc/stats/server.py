@@ -1,5 +1,6 @@
 """The HTTP endpoint: ``prometheus_client``'s WSGI app for a :class:`~flightsvc.stats.ServiceStats`
-on a threaded ``wsgiref`` server (:class:`PrometheusServer`, :func:`serve_prometheus`)."""
+on a threaded ``wsgiref`` server (:class:`PrometheusServer`, :func:`serve_prometheus`), with any
+other WSGI apps mounted beside ``/metrics`` at their own path prefixes (the video preview)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import asyncio
 import logging
 import socket
 import threading
+from collections.abc import Callable, Iterable, Mapping
 from socketserver import TCPServer, ThreadingMixIn
 from types import TracebackType
 from typing import Any, Final, Self
@@ -18,7 +20,10 @@ from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
 from flightsvc.stats.endpoint import MetricsEndpoint
 from flightsvc.stats.registry import ServiceStats
 
-__all__ = ["CONTENT_TYPE", "DEFAULT_HOST", "PrometheusServer", "serve_prometheus"]
+__all__ = ["CONTENT_TYPE", "DEFAULT_HOST", "PrometheusServer", "WsgiApp", "serve_prometheus"]
+
+WsgiApp = Callable[[dict[str, Any], Callable[..., Any]], Iterable[bytes]]
+"""A WSGI application (PEP 3333)."""
 
 log = logging.getLogger("flightsvc.stats")  # the package's logger, as before the split into modules
 
@@ -72,6 +77,22 @@ class _Server(ThreadingMixIn, WSGIServer):
         log.debug("metrics client %s dropped", client_address, exc_info=True)  # noqa: LOG014
 
 
+def _mounted(default: WsgiApp, apps: Mapping[str, WsgiApp]) -> WsgiApp:
+    """``default``, except for a path at or under one of ``apps``' prefixes (``/preview``,
+    ``/preview/...``), which goes to that app."""
+    if not apps:
+        return default
+
+    def app(environ: dict[str, Any], start_response: Callable[..., Any]) -> Iterable[bytes]:
+        path = str(environ.get("PATH_INFO", ""))
+        for prefix, mounted in apps.items():
+            if path == prefix or path.startswith(prefix + "/"):
+                return mounted(environ, start_response)
+        return default(environ, start_response)
+
+    return app
+
+
 class PrometheusServer:
     """``GET /metrics`` → :attr:`ServiceStats.registry`, answered by ``prometheus_client.make_wsgi_app``
     (any path but ``/favicon.ico``; other methods than GET/OPTIONS get 405; OpenMetrics or gzip
@@ -80,11 +101,12 @@ class PrometheusServer:
     Use as an async context manager: entering binds (an ``OSError`` if it cannot: the flag was
     asked for, so that is a start-up error) and serves on a daemon thread per connection; leaving
     stops listening. A client silent for ``timeout_s`` is dropped; connections past
-    ``max_clients`` at once are closed unanswered.
+    ``max_clients`` at once are closed unanswered. ``apps`` are served beside ``/metrics`` at
+    their path prefixes (``{"/preview": app}``).
     """
 
     def __init__(self, stats: ServiceStats, host: str, port: int, *, timeout_s: float = 5.0,
-                 max_clients: int = 8) -> None:
+                 max_clients: int = 8, apps: Mapping[str, WsgiApp] | None = None) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be 0..65535, got {port}")
         if not timeout_s > 0 or max_clients < 1:
@@ -94,6 +116,9 @@ class PrometheusServer:
         self._port = port
         self._timeout_s = timeout_s
         self._max_clients = max_clients
+        self._apps = dict(apps or {})
+        if any(not p.startswith("/") or p.endswith("/") or p == "/metrics" for p in self._apps):
+            raise ValueError(f"mount prefixes look like /name (not /metrics), got {sorted(self._apps)}")
         self._server: _Server | None = None
 
     @property
@@ -116,7 +141,7 @@ class PrometheusServer:
         family, *_, address = (await loop.getaddrinfo(self._host, self._port, type=socket.SOCK_STREAM,
                                                       flags=socket.AI_PASSIVE))[0]
         server = _Server((str(address[0]), self._port), family, self._timeout_s, self._max_clients)
-        server.set_app(make_wsgi_app(self._stats.registry))
+        server.set_app(_mounted(make_wsgi_app(self._stats.registry), self._apps))
         self._stats._serve_on(loop, self._timeout_s)
         self._server = server
         threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
@@ -137,7 +162,7 @@ class PrometheusServer:
 
 
 def serve_prometheus(stats: ServiceStats, host: str, port: int, *, timeout_s: float = 5.0,
-                     max_clients: int = 8) -> PrometheusServer:
+                     max_clients: int = 8, apps: Mapping[str, WsgiApp] | None = None) -> PrometheusServer:
     """The Prometheus endpoint for ``stats`` on ``host:port`` (0 = a free port; an empty host is
     :data:`DEFAULT_HOST`, loopback), to enter::
 
@@ -145,4 +170,4 @@ def serve_prometheus(stats: ServiceStats, host: str, port: int, *, timeout_s: fl
             log.info("scrape http://%s:%d/metrics", endpoint.host, metrics.port)
             ...  # run the service
     """
-    return PrometheusServer(stats, host, port, timeout_s=timeout_s, max_clients=max_clients)
+    return PrometheusServer(stats, host, port, timeout_s=timeout_s, max_clients=max_clients, apps=apps)

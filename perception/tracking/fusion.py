@@ -61,6 +61,15 @@ scale-free and the better gate. A step whose peak
 or PSR is below the thresholds reports ``TrackState.COASTING``: the box stays where it was and
 the model is not updated; otherwise ``TRACKING``.
 
+Hooks for the long-term layer (:mod:`perception.tracking.longterm`), none of which changes a
+step when unused: :meth:`FusionTracker.reposition` moves the search window (centre and size) to
+a prior box before the next update without touching the model (the layer's camera-motion
+compensation, ``Repositionable``); :attr:`FusionTracker.confidence` is each step's peak and PSR
+(``ReportsConfidence``); with :attr:`FusionTracker.defer_learning` set, step 7 of an update is
+kept pending until :meth:`FusionTracker.settle` applies it or drops it (the layer's gated
+updater; a pending step not settled is applied at the start of the next update, so the models
+are the same as without deferral unless something vetoes).
+
 The settings are in :mod:`perception.tracking.fusion_config`, the per-track state in
 :mod:`perception.tracking.fusion_state` and the crops and box refinement (steps 2 and 6) in
 :mod:`perception.tracking.fusion_box`; the public names are re-exported here.
@@ -90,6 +99,10 @@ from perception.tracking.fusion_config import FusionConfig, OptionError, Range, 
 from perception.tracking.fusion_net import FusionNet, NetConfig, frame_to_input
 from perception.tracking.fusion_state import Branch, BranchModel, Confidence, FusionState, Window
 from perception.types import BoxPx, Modality, Observation, TrackResult, TrackState
+
+_Pending = tuple[dict[Branch, torch.Tensor], int, tuple[float, float], dict[Branch, float]]
+"""A model update not applied yet: the spectra it learns from, the crop index, the shift (cells)
+and the branch peaks to remember (step 7)."""
 
 __all__ = [
     "Confidence",
@@ -161,6 +174,11 @@ class FusionTracker:
         self._p = cfg.frame_weight if cfg.mode == "combined*" else 1.0
         self._state: FusionState | None = None
         self.confidence = Confidence(peak=0.0, psr=0.0)
+        """The last step's response peak and PSR (``(1, inf)`` after :meth:`initialize`, ``(0, 0)``
+        on a step without input)."""
+        self.defer_learning = False
+        """Keep each update's model update pending until :meth:`settle` (module docstring)."""
+        self._pending: _Pending | None = None
 
     def __repr__(self) -> str:
         return f"FusionTracker(mode={self.config.mode!r}, crop_px={self.config.crop_px})"
@@ -306,6 +324,40 @@ class FusionTracker:
             else:
                 st.models[name] = BranchModel(torch.lerp(old.zf, zf, lr), torch.lerp(old.alphaf, af, lr))
 
+    def _apply(self, st: FusionState, pending: _Pending) -> None:
+        """Step 7 of an update: learn from the step's confident branches, remember their peaks."""
+        spectra, index, shift, peaks = pending
+        self._learn(st, spectra, index, shift, self.config.interp)
+        for b, value in peaks.items():
+            if b in spectra:
+                st.remember(b, value)
+
+    # ------------------------------------------------------------------ long-term hooks
+    def reposition(self, box: BoxPx) -> None:
+        """Search around ``box`` (pixels; a *reported* box, e.g. the last one moved by the camera
+        motion) on the next update, without relearning: the DCF's box is scaled by the size ratio
+        of ``box`` to the last reported box per axis (within the track's size limits) and moved so
+        that the reported box, the box net's corrections kept, is ``box`` (the search window
+        follows it). The models are not touched. Does nothing before :meth:`initialize` or for an
+        empty box."""
+        st = self._state
+        if st is None or box.w <= 0.0 or box.h <= 0.0:
+            return
+        now = st.box()
+        st.w = min(max(st.w * box.w / now.w, st.min_wh[0]), st.max_wh[0])
+        st.h = min(max(st.h * box.h / now.h, st.min_wh[1]), st.max_wh[1])
+        w, h = st.w * math.exp(st.box_log[0]), st.h * math.exp(st.box_log[1])
+        st.cx = box.cx - st.box_shift[0] * w
+        st.cy = box.cy - st.box_shift[1] * h
+
+    def settle(self, learn: bool) -> None:
+        """Apply (``learn``) or drop the model update the last update kept pending
+        (:attr:`defer_learning`); nothing pending: nothing to do."""
+        pending, self._pending = self._pending, None
+        if pending is not None and learn and self._state is not None:
+            with torch.inference_mode():
+                self._apply(self._state, pending)
+
     # ------------------------------------------------------------------ protocol
     def initialize(self, obs: Observation, box: BoxPx) -> None:
         """Build the models from the box's neighbourhood in ``obs`` (frame and/or events)."""
@@ -315,6 +367,7 @@ class FusionTracker:
         if box.w <= 0 or box.h <= 0:
             raise ValueError(f"init box must have a positive size, got {box}")
         img_w, img_h = _image_size(image, events)
+        self._pending = None
         st = FusionState(
             cx=box.cx, cy=box.cy, w=box.w, h=box.h,
             min_wh=(max(0.2 * box.w, 4.0), max(0.2 * box.h, 4.0)),
@@ -335,6 +388,7 @@ class FusionTracker:
             raise RuntimeError(f"{self.name}: update() called before initialize()")
         cfg = self.config
         self.last_phase_ms = {}
+        self.settle(True)  # an update left pending and not vetoed
         image, events = self._inputs(obs)
         if image is None and events is None:
             return self._coast(obs, st)
@@ -371,10 +425,11 @@ class FusionTracker:
             # The crop at the chosen scale is the new window, so its features are at the new scale.
             sure = {k: v for k, v in spectra.items() if not unsure or k not in {*unsure, "fused"}}
             if "frames" in sure or "events" in sure:
-                self._learn(st, sure, best, (peak.dy, peak.dx), cfg.interp)
-                for b, value in peaks.items():
-                    if b in sure:
-                        st.remember(b, value)
+                pending: _Pending = (sure, best, (peak.dy, peak.dx), peaks)
+                if self.defer_learning:
+                    self._pending = pending
+                else:
+                    self._apply(st, pending)
             if len(scale_ids) > 1 or len(self._levels) == 1:  # with the scale search (step 6)
                 refine_box(st, image, self.box_net, cfg)
         return self._result(obs, st, TrackState.TRACKING, peak.value)

@@ -3,19 +3,33 @@
 :class:`FusionConfig` holds every default with its measured reason; each numeric field declares
 its allowed values on its type (:class:`Range`), the others their choices by a ``Literal``, and
 construction checks them all, raising :class:`OptionError` that names the field.
+:data:`OPTION_GROUPS` sorts the fields into the groups users set them by (``dcf.interp``,
+``box.refine``: :mod:`flightsvc.trackers`); :func:`check_option` is the one check of a field's value,
+used by construction and by the registry (which names the option by its dotted key).
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable
+import types
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 from perception.events import DEFAULT_NUM_BINS
 from perception.tracking.dcf import DEFAULT_LAMBDA
 
-__all__ = ["FusionConfig", "OptionError", "Range", "TrackerMode"]
+__all__ = [
+    "OPTION_GROUPS",
+    "FusionConfig",
+    "OptionError",
+    "Range",
+    "TrackerMode",
+    "check_option",
+    "check_value",
+    "group_name",
+]
 
 TrackerMode = Literal["frames", "events", "combined", "combined*"]
 
@@ -87,20 +101,55 @@ def _choice_check(choices: tuple[object, ...]) -> _Check:
     return check
 
 
-_CHECKS: dict[type, list[tuple[str, _Check]]] = {}
+def _hint_checks(hint: Any) -> list[_Check]:
+    """The checks a type declares: its :class:`Range` extras and its ``Literal`` choices."""
+    extras = getattr(hint, "__metadata__", ())
+    checks = [_range_check(r) for r in extras if isinstance(r, Range)]
+    if get_origin(hint) is Literal:
+        checks.append(_choice_check(get_args(hint)))
+    return checks
 
 
-def _field_checks(cls: type) -> list[tuple[str, _Check]]:
-    """``(field, check)`` for each field of ``cls`` annotated with a :class:`Range` or a ``Literal``."""
-    if cls not in _CHECKS:
-        checks: list[tuple[str, _Check]] = []
-        for name, hint in get_type_hints(cls, include_extras=True).items():
-            extras = getattr(hint, "__metadata__", ())
-            checks += [(name, _range_check(r)) for r in extras if isinstance(r, Range)]
-            if get_origin(hint) is Literal:
-                checks.append((name, _choice_check(get_args(hint))))
-        _CHECKS[cls] = checks
-    return _CHECKS[cls]
+def check_value(label: str, hint: Any, value: object) -> None:
+    """``value`` against the range or choices declared on ``hint`` (``Annotated[float, Range(..)]``
+    or a ``Literal``); raises :class:`OptionError` naming ``label``, e.g. ``dcf.interp=2 is out of
+    range (0, 1]``. Types are not checked here (the decoder's job)."""
+    for check in _hint_checks(hint):
+        check(label, value)
+
+
+def _multiple_of_8(name: str, value: Any) -> None:
+    if value % 8:
+        raise OptionError(name, f"{name}={value} must be a multiple of 8")
+
+
+def _odd(name: str, value: Any) -> None:
+    if value % 2 == 0:
+        raise OptionError(name, f"{name}={value} must be odd (symmetric pyramid)")
+
+
+_RULES: dict[str, _Check] = {"crop_px": _multiple_of_8, "num_scales": _odd}
+"""Rules of one field beyond its range."""
+
+
+@functools.cache
+def _field_checks() -> Mapping[str, list[_Check]]:
+    """Field of :class:`FusionConfig` → its checks (range or choices, then its rule)."""
+    hints = get_type_hints(FusionConfig, include_extras=True)
+    return types.MappingProxyType({name: _hint_checks(hint) + ([_RULES[name]] if name in _RULES else [])
+                                   for name, hint in hints.items()})
+
+
+def check_option(field: str, value: object, label: str | None = None) -> None:
+    """``value`` of :class:`FusionConfig` field ``field`` against its declared range or choices and
+    its rule (``crop_px`` a multiple of 8, ``num_scales`` odd); raises :class:`OptionError` with
+    ``key = field`` and a message naming ``label`` (default: the field), its value and what is
+    allowed. The same check as construction's."""
+    for check in _field_checks()[field]:
+        try:
+            check(label or field, value)
+        except OptionError as exc:
+            raise OptionError(field, str(exc)) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,10 +282,29 @@ class FusionConfig:
 
     def __post_init__(self) -> None:
         """Every field against the range or choices declared on its type (:class:`Range`,
-        ``Literal``), then the rules that involve more than a range; raises :class:`OptionError`."""
-        for name, check in _field_checks(type(self)):
-            check(name, getattr(self, name))
-        if self.crop_px % 8:
-            raise OptionError("crop_px", f"crop_px={self.crop_px} must be a multiple of 8")
-        if self.num_scales % 2 == 0:
-            raise OptionError("num_scales", f"num_scales={self.num_scales} must be odd (symmetric pyramid)")
+        ``Literal``) and its rule (:func:`check_option`); raises :class:`OptionError`."""
+        for name in _field_checks():
+            check_option(name, getattr(self, name))
+
+
+OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
+    "dcf": ("crop_px", "padding", "min_window_px", "sigma_factor", "lam", "interp", "num_scales",
+            "scale_step", "scale_penalty", "scale_interval", "aspect_step", "scale_schedule",
+            "min_peak", "min_psr"),
+    "net": ("num_bins", "seed"),
+    "fusion": ("frame_weight", "fusion", "ir_events", "update_ratio"),
+    "box": ("box_refine", "box_rate", "box_max_step", "box_max_shift", "box_centre_authority",
+            "box_authority", "box_aspect_authority", "box_aspect_probe", "box_aspect_gain"),
+})
+"""Group → the :class:`FusionConfig` fields set through it (every field but ``mode``, which the
+tracker's name sets, in exactly one group): ``dcf`` the correlation filter (crop, window, label,
+learning rate, scale and aspect search, the COASTING gates), ``net`` the feature net (voxel bins,
+seed of the random init), ``fusion`` how the branches combine (eq. 18 weight, feature or response
+fusion, events next to thermal IR, the per-branch update gate of response fusion), ``box`` the box
+net's refinement. A field's name in its group drops the group's prefix (:func:`group_name`:
+``box_refine`` → ``box.refine``)."""
+
+
+def group_name(group: str, field: str) -> str:
+    """The name of ``field`` inside ``group`` (``box``, ``box_rate`` → ``rate``)."""
+    return field.removeprefix(group + "_")

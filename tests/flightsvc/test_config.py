@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -26,6 +27,7 @@ from flightsvc.service import ComponentConfig
 from flightsvc.trackers import make_tracker, preset_config
 from mav_bridge.gimbal import GimbalConfig, GimbalFlavour
 from perception.tracking.fusion import FusionTracker
+from perception.tracking.longterm import LongTermConfig, LongTermTracker
 
 FULL = """
 [mavlink]
@@ -144,6 +146,18 @@ def test_overrides_convert_cli_strings() -> None:
     ("[tracker]\nname = 'fusion:interp=0.1'\n[tracker.options]\nmin_psr = 3", "tracker.name", "use one"),
     ("[tracker.options]\nbox_authority = -1", "tracker.options.box_authority",
      r"fusion: box_authority=-1 is out of range \[0, 1\]"),
+    ("[tracker.options.box]\nauthority = -1", "tracker.options.box.authority",
+     r"fusion: box.authority=-1 is out of range \[0, 1\]"),
+    ("[tracker.options.dcf]\ninterp = 0.1\n[tracker.options]\ninterp = 0.2", "tracker.options.interp",
+     r"fusion: 'dcf.interp' and 'interp' both set option dcf.interp; give it once"),
+    ("[tracker.options.dcf]\nbogus = 1", "tracker.options.dcf.bogus",
+     "fusion: unknown option 'dcf.bogus'; dcf options: crop_px, padding"),
+    ("[tracker.options.longterm]\nenabled = 1", "tracker.options.longterm.enabled",
+     "fusion: longterm.enabled=1 is not true or false"),
+    ("[tracker.options.longterm]\npatience = 0", "tracker.options.longterm.patience",
+     r"fusion: longterm.patience=0 is out of range \[1, 10000\]"),
+    ("[tracker.options.dcf.deeper]\nx = 1", "tracker.options.dcf.deeper", "is not a group"),
+    ("[tracker.options]\ndcf = 1", "tracker.options.dcf", "'dcf' is a group of options"),
     ("[tracker.options]\nmin_psr = 'abc'", "tracker.options.min_psr",
      "fusion: min_psr='abc' is not a number"),
     ("[tracker.options]\ncrop_px = 96.0", "tracker.options.crop_px", "crop_px=96.0 is not an integer"),
@@ -220,29 +234,51 @@ def test_removed_keys_say_what_replaced_them(text: str, key: str, instead: str) 
     assert set(REMOVED_KEYS) == {"mqtt.tls", "record.events_flush_interval_ms"}
 
 
+def _plain(options: object) -> object:
+    """Nested read-only mappings as plain dicts (for comparisons)."""
+    return {k: _plain(v) for k, v in options.items()} if isinstance(options, Mapping) else options
+
+
 def test_tracker_options_reach_the_tracker() -> None:
-    cfg = parse_config("[tracker]\nname = 'frames-random'\n[tracker.options]\n"
-                       "interp = 0.02\ncrop_px = 96\nbox_refine = false\nmin_psr = 3\n")
-    assert dict(cfg.tracker.options) == {"interp": 0.02, "crop_px": 96, "box_refine": False, "min_psr": 3.0}
-    assert isinstance(cfg.tracker.options["min_psr"], float)  # typed by the tracker's option types
+    cfg = parse_config("[tracker]\nname = 'frames-random'\n[tracker.options.dcf]\n"
+                       "interp = 0.02\ncrop_px = 96\nmin_psr = 3\n[tracker.options.box]\nrefine = false\n"
+                       "[tracker.options.longterm]\nenabled = false\n")
+    nested = {"dcf": {"crop_px": 96, "interp": 0.02, "min_psr": 3.0}, "box": {"refine": False},
+              "longterm": {"enabled": False}}
+    assert _plain(cfg.tracker.options) == nested
+    assert isinstance(cfg.tracker.options["dcf"]["min_psr"], float)  # typed by the tracker's option types
     spec = component_config(cfg).tracker
-    assert spec == "frames-random:interp=0.02,crop_px=96,box_refine=false,min_psr=3.0"
+    assert spec == ("frames-random:dcf.crop_px=96,dcf.interp=0.02,dcf.min_psr=3.0,box.refine=false,"
+                    "longterm.enabled=false")
     tracker = make_tracker(spec)
-    assert isinstance(tracker, FusionTracker)
+    assert isinstance(tracker, FusionTracker)  # the layer off
     c = tracker.config
     assert (c.mode, c.interp, c.crop_px, c.box_refine, c.min_psr) == ("frames", 0.02, 96, False, 3.0)
-    # an old file's NAME:key=value,... name is the same config
-    old = parse_config("[tracker]\nname = 'frames-random:interp=0.02,crop_px=96,box_refine=false,min_psr=3'")
-    assert old == cfg
-    # overrides: options typed from CLI strings; a new tracker name starts from its own preset
-    over = apply_overrides(cfg, {"tracker.options.interp": "0.05", "tracker.options.box_refine": "true"})
-    assert over.tracker.options["interp"] == 0.05 and over.tracker.options["box_refine"] is True
+    # an old file's flat [tracker.options] and its NAME:key=value,... name are the same config
+    flat = parse_config("[tracker]\nname = 'frames-random'\n[tracker.options]\n"
+                        "interp = 0.02\ncrop_px = 96\nbox_refine = false\nmin_psr = 3\nlongterm = false\n")
+    old = parse_config("[tracker]\nname = 'frames-random:interp=0.02,crop_px=96,box_refine=false,min_psr=3,"
+                       "longterm=false'")
+    assert flat == old == cfg
+    # overrides: options typed from CLI strings, nested or flat keys; a new tracker name starts
+    # from its own preset
+    over = apply_overrides(cfg, {"tracker.options.dcf.interp": "0.05", "tracker.options.box_refine": "true"})
+    assert over.tracker.options["dcf"]["interp"] == 0.05 and over.tracker.options["box"]["refine"] is True
+    assert over.tracker.options["dcf"]["crop_px"] == 96  # the rest of the group stays
     other = apply_overrides(cfg, {"tracker.name": "fusion:min_psr=5", "tracker.options.interp": "0.03"})
-    assert other.tracker.name == "fusion" and dict(other.tracker.options) == {"min_psr": 5.0, "interp": 0.03}
+    assert other.tracker.name == "fusion" and _plain(other.tracker.options) == {
+        "dcf": {"min_psr": 5.0, "interp": 0.03}}
     assert apply_overrides(cfg, {"tracker.name": "csrt"}).tracker.spec == "csrt"
-    with pytest.raises(ConfigError, match=r"interp=7 is out of range") as ei:
-        apply_overrides(cfg, {"tracker.options.interp": "7"})
-    assert ei.value.key == "tracker.options.interp"
+    for key in ("tracker.options.interp", "tracker.options.dcf.interp"):
+        with pytest.raises(ConfigError, match=r"interp=7 is out of range \(0, 1\]") as ei:
+            apply_overrides(cfg, {key: "7"})
+        assert ei.value.key == key
+    with pytest.raises(ConfigError, match=r"unknown option 'dcf\.nope'") as ei:
+        apply_overrides(cfg, {"tracker.options.dcf.nope": "1"})
+    assert ei.value.key == "tracker.options.dcf.nope"
+    # the config's options are read-only, nested tables too
+    with pytest.raises(TypeError):
+        cfg.tracker.options["dcf"]["interp"] = 0.5  # type: ignore[index]
 
 
 def _consumers(cfg: Config) -> tuple[object, ...]:
@@ -251,7 +287,9 @@ def _consumers(cfg: Config) -> tuple[object, ...]:
     the logging setup."""
     comp = component_config(cfg)
     tracker = make_tracker(comp.tracker)
-    return (comp, mqtt_config(cfg), getattr(tracker, "config", None), cfg.source.driver,
+    local = tracker.local if isinstance(tracker, LongTermTracker) else tracker
+    layer = tracker.config if isinstance(tracker, LongTermTracker) else None
+    return (comp, mqtt_config(cfg), getattr(local, "config", None), layer, cfg.source.driver,
             dict(cfg.source.options), cfg.record.dir, metrics_endpoint(cfg), log_settings(cfg))
 
 
@@ -261,12 +299,14 @@ def test_every_key_reaches_a_consumer(tmp_path: Path, monkeypatch: pytest.Monkey
     key_file = tmp_path / "mav.key"
     key_file.write_text("ab" * 32)
     base = apply_overrides(Config(), {"mqtt.url": "mqtts://broker:8883", "mqtt.username": "ops",
-                                      "tracker.name": "fusion-random"})
+                                      "tracker.name": "fusion-random", "metrics.listen": "127.0.0.1:9100",
+                                      "video.width_px": "640", "video.height_px": "480"})
     changes: dict[str, object] = {
         "mavlink.url": "udpin://0.0.0.0:14551", "mavlink.flavour": "px4", "mavlink.sysid": "9",
         "mavlink.compid": "104", "mavlink.signing_key_file": str(key_file), "mavlink.allow_sysids": "1,2",
         "source.driver": "replay", "source.options.fps": "12",
-        "tracker.name": "frames-random", "tracker.options.interp": "0.05",
+        "tracker.name": "frames-random", "tracker.options.dcf.interp": "0.05",
+        "tracker.options.longterm.patience": "7",
         "gimbal.rate_hz": "40", "gimbal.kp": "1", "gimbal.ki": "0.5", "gimbal.kd": "0.2",
         "gimbal.max_integral_rate_rad_s": "0.4", "gimbal.max_rate_deg_s": "30",
         "gimbal.release_after_lost_s": "9",
@@ -274,10 +314,14 @@ def test_every_key_reaches_a_consumer(tmp_path: Path, monkeypatch: pytest.Monkey
         "mqtt.password": "pw", "mqtt.ca_file": str(tmp_path / "ca.pem"),
         "record.dir": str(tmp_path / "rec"), "log.json": "true", "log.level": "WARNING",
         "health.interval_s": "5", "metrics.listen": "127.0.0.1:9108",
+        "video.mode": "serve", "video.uri": "rtsp://cam/main", "video.host": "192.0.2.1",
+        "video.port": "5602", "video.width_px": "800", "video.height_px": "600", "video.fit": "crop",
+        "video.fps": "15", "video.bitrate_kbps": "500", "video.overlay": "false", "video.name": "cam",
+        "video.encoding": "h265", "video.gop_s": "2", "video.preview": "true",
     }
     fields = {f"{sec}.{key}" for sec in Config.__struct_fields__
               for key in getattr(base, sec).__struct_fields__}
-    assert fields == {k.rsplit(".", 1)[0] if ".options." in k else k for k in changes}
+    assert fields == {k.split(".options.")[0] + ".options" if ".options." in k else k for k in changes}
     before = _consumers(base)
     for key, value in changes.items():
         after = _consumers(apply_overrides(base, {key: value}))
@@ -311,7 +355,9 @@ def test_defaults_are_the_consumers() -> None:
     assert comp.release_after_lost_s == default.release_after_lost_s
     assert comp.health_interval_s == default.health_interval_s
     assert Config().mqtt.vehicle == MqttClientConfig().vehicle
-    assert comp.tracker == "fusion" and make_tracker(comp.tracker).config == preset_config("fusion")  # type: ignore[attr-defined]
+    tracker = make_tracker(comp.tracker)
+    assert comp.tracker == "fusion" and isinstance(tracker, LongTermTracker)  # the layer is on
+    assert tracker.config == LongTermConfig() and tracker.local.config == preset_config("fusion")  # type: ignore[attr-defined]
 
 
 def test_mqtt_reaches_the_client(tmp_path: Path) -> None:
@@ -345,11 +391,18 @@ def test_source_record_metrics_log_reach_their_consumers(tmp_path: Path) -> None
 
 
 def test_dump_shows_the_effective_tracker_options() -> None:
-    cfg = parse_config("[tracker]\nname = 'frames'\n[tracker.options]\ninterp = 0.02\n")
+    cfg = parse_config("[tracker]\nname = 'frames'\n[tracker.options]\ninterp = 0.02\n")  # a flat key
     shown = dump_toml(cfg)
-    assert "[tracker.options]\ninterp = 0.02\n" in shown
+    assert "\n[tracker.options.dcf]\ninterp = 0.02\n" in shown  # written nested
     assert "# effective options of tracker 'frames'" in shown
-    assert "#   interp = 0.02\n" in shown and '#   fusion = "features"\n' in shown
-    assert "#   crop_px = 64\n" in shown
+    commented = [line.removeprefix("#   ") for line in shown.splitlines() if line.startswith("#   ")]
+    effective = "\n".join(commented)
+    for table in ("dcf", "net", "fusion", "box", "longterm"):
+        assert f"[tracker.options.{table}]" in commented
+    assert "interp = 0.02" in commented and 'fusion = "features"' in commented and "crop_px = 64" in commented
+    assert "refine = true" in commented and "enabled = true" in commented and "patience = 5" in commented
+    # the commented block is a valid config, the effective one
+    uncommented = parse_config("[tracker]\nname = 'frames'\n" + effective)
+    assert make_tracker(uncommented.tracker.spec).local.config == make_tracker(cfg.tracker.spec).local.config  # type: ignore[attr-defined]
     assert parse_config(shown) == cfg
     assert "# tracker 'csrt' takes no options" in dump_toml(apply_overrides(cfg, {"tracker.name": "csrt"}))

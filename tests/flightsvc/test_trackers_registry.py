@@ -1,14 +1,19 @@
-"""Tracker specs on the command line (``NAME`` or ``NAME:key=value,...``) and in the TOML config
-(``[tracker.options]``): one typed, validated decoder; the registry presets."""
+"""Tracker specs on the command line (``NAME`` or ``NAME:group.key=value,...``) and in the TOML
+config (``[tracker.options.GROUP]``): one nested, typed, validated decoder that still reads the flat
+keys of before; the registry presets, inside the long-term layer by default."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
+from typing import get_type_hints
 
+import numpy as np
 import pytest
 
 from flightsvc.trackers import (
+    GROUPS,
     PRESETS,
     TRACKERS,
     TrackerOptionError,
@@ -17,11 +22,15 @@ from flightsvc.trackers import (
     make_tracker,
     parse_tracker_spec,
     preset_config,
-    tracker_config,
     tracker_options,
+    tracker_settings,
 )
+from perception.tracking import PhaseTimed, Tracker
 from perception.tracking.fusion import FusionConfig, FusionTracker, OptionError, Range
+from perception.tracking.fusion_config import OPTION_GROUPS
+from perception.tracking.longterm import LongTermConfig, LongTermTracker
 from perception.tracking.opencv import OpenCVTracker
+from perception.types import BoxPx, Frame, Observation, TrackState
 
 # Captured from the registry before the options became typed (commit 5d0cd87:
 # ``dataclasses.asdict(TRACKERS[name]().config)`` for every fusion entry): the presets must stay the
@@ -50,85 +59,185 @@ TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {
 TODAY_OPENCV = {"csrt": "opencv-csrt", "kcf": "opencv-kcf"}
 
 
+def _local(tracker: Tracker) -> FusionTracker:
+    """The fusion tracker inside the long-term layer."""
+    assert isinstance(tracker, LongTermTracker) and isinstance(tracker.local, FusionTracker)
+    return tracker.local
+
+
 def test_presets_are_todays_trackers() -> None:
+    """The same trackers with the same settings, now inside the long-term layer (off: bare)."""
     assert set(PRESETS) == set(TODAY_PRESETS) | set(TODAY_OPENCV) == set(TRACKERS)
     for name, (expected, has_box_net) in TODAY_PRESETS.items():
         assert dataclasses.asdict(preset_config(name)) == expected, name
         assert preset_config(name) == FusionConfig(**expected)  # type: ignore[arg-type]
         tracker = make_tracker(name)
-        assert isinstance(tracker, FusionTracker) and tracker.config == preset_config(name)
-        assert (tracker.box_net is not None) == has_box_net, name
+        local = _local(tracker)
+        assert local.config == preset_config(name) and tracker.config == LongTermConfig()
+        assert (local.box_net is not None) == has_box_net, name
+        assert tracker.name == local.name + "+lt"
+        bare = make_tracker(name + ":longterm.enabled=false")
+        assert isinstance(bare, FusionTracker) and bare.config == preset_config(name)
+        assert (bare.box_net is not None) == has_box_net, name
     for name, label in TODAY_OPENCV.items():
         tracker = make_tracker(name)
-        assert isinstance(tracker, OpenCVTracker) and tracker.name == label
+        assert isinstance(tracker, OpenCVTracker) and tracker.name == label  # baselines stay bare
+
+
+def test_every_fusion_field_is_in_one_group() -> None:
+    fields = [f for group in OPTION_GROUPS.values() for f in group]
+    assert sorted(fields) == sorted(set(get_type_hints(FusionConfig)) - {"mode"})
+    assert GROUPS == ("dcf", "net", "fusion", "box", "longterm")
+    names = effective_tracker_options("fusion")
+    assert list(names) == list(GROUPS)
+    assert "refine" in names["box"] and "box_refine" not in names["box"]  # the group's prefix dropped
 
 
 def test_spec_options_reach_the_fusion_config() -> None:
     assert parse_tracker_spec("csrt") == ("csrt", {})
-    name, options = parse_tracker_spec("fusion-random:fusion=responses,interp=0.02,crop_px=96")
-    assert (name, options) == ("fusion-random", {"fusion": "responses", "interp": 0.02, "crop_px": 96})
-    tracker = make_tracker("fusion-random:fusion=responses,interp=0.02")
+    name, options = parse_tracker_spec("fusion-random:fusion.fusion=responses,dcf.interp=0.02,dcf.crop_px=96")
+    assert (name, options) == ("fusion-random", {"dcf": {"interp": 0.02, "crop_px": 96},
+                                                 "fusion": {"fusion": "responses"}})
+    tracker = make_tracker("fusion-random:fusion.fusion=responses,dcf.interp=0.02,longterm.enabled=false")
     assert isinstance(tracker, FusionTracker)
     assert tracker.config.fusion == "responses"
     assert tracker.config.interp == 0.02
     assert tracker.config.mode == "combined"
-    assert TRACKERS["frames-random"](interp=0.05).config.interp == 0.05  # type: ignore[attr-defined]
+    assert _local(TRACKERS["frames-random"](dcf={"interp": 0.05})).config.interp == 0.05
+    assert _local(TRACKERS["frames-random"](interp=0.05)).config.interp == 0.05  # a flat key of before
+
+
+def test_flat_keys_of_before_still_work() -> None:
+    """Every FusionConfig field name is still a key (mapped to its group), ``longterm=false`` too;
+    both spellings of one option in one spec are an error naming both."""
+    assert parse_tracker_spec("fusion:interp=0.02,box_refine=false,longterm=false") == (
+        "fusion", {"dcf": {"interp": 0.02}, "box": {"refine": False}, "longterm": {"enabled": False}})
+    assert parse_tracker_spec("fusion:fusion=features") == ("fusion", {"fusion": {"fusion": "features"}})
+    old = make_tracker("frames-random:interp=0.02,crop_px=96,box_refine=false,num_bins=3,frame_weight=0.5")
+    new = make_tracker("frames-random:dcf.interp=0.02,dcf.crop_px=96,box.refine=false,net.num_bins=3,"
+                       "fusion.frame_weight=0.5")
+    assert _local(old).config == _local(new).config
+    assert (_local(old).config.num_bins, _local(old).config.frame_weight) == (3, 0.5)
+    for spec, first, second in (
+            ("fusion:interp=0.02,dcf.interp=0.03", "interp", "dcf.interp"),
+            ("fusion:box.refine=true,box_refine=false", "box.refine", "box_refine"),
+            ("fusion:longterm=false,longterm.enabled=true", "longterm", "longterm.enabled")):
+        message = re.escape(f"'{first}' and '{second}' both set option")
+        with pytest.raises(TrackerOptionError, match=message) as ei:
+            parse_tracker_spec(spec)
+        assert ei.value.key == second
+    both = re.escape("'dcf.interp' and 'interp' both set option dcf.interp")
+    with pytest.raises(TrackerOptionError, match=both):
+        tracker_options("fusion", {"dcf": {"interp": 0.1}, "interp": 0.2})  # a TOML file with both
+    with pytest.raises(TrackerOptionError, match=re.escape("option 'dcf.interp' given twice")):
+        parse_tracker_spec("fusion:dcf.interp=0.1,dcf.interp=0.2")
 
 
 def test_boolean_options_are_booleans() -> None:
     """``false`` must turn a flag off (a non-empty string would be truthy)."""
-    assert parse_tracker_spec("fusion:ir_events=false,box_refine=True")[1] == {
-        "ir_events": False, "box_refine": True}
+    assert parse_tracker_spec("fusion:fusion.ir_events=false,box.refine=True")[1] == {
+        "fusion": {"ir_events": False}, "box": {"refine": True}}
     tracker = make_tracker("fusion:ir_events=false")
-    assert isinstance(tracker, FusionTracker) and tracker.config.ir_events is False
+    assert _local(tracker).config.ir_events is False
 
 
 def test_cli_strings_and_toml_values_go_through_one_decoder() -> None:
-    typed = tracker_config("frames", {"interp": 0.02, "crop_px": 96, "scale_schedule": "full",
-                                      "box_refine": False})
-    from_strings = tracker_config("frames", {"interp": "0.02", "crop_px": "96", "scale_schedule": "full",
-                                             "box_refine": "false"}, strings=True)
-    assert typed == from_strings == make_tracker("frames-random:interp=0.02,crop_px=96,"
-                                                 "scale_schedule=full,box_refine=false").config  # type: ignore[attr-defined]
-    assert typed.mode == "frames" and typed.fusion == "features"  # the preset's, under the options
-    # a TOML integer is a fine number; the value is stored as the field's type
-    assert tracker_options("fusion", {"interp": 1, "min_psr": 5})["interp"] == 1.0
-    assert isinstance(tracker_options("fusion", {"min_psr": 5})["min_psr"], float)
-    # options given to make_tracker (a TOML table) go over the spec's
-    tracker = make_tracker("fusion-random:interp=0.02", {"interp": 0.03, "min_psr": 3})
-    assert tracker.config.interp == 0.03 and tracker.config.min_psr == 3.0  # type: ignore[attr-defined]
+    typed = tracker_settings("frames", {"dcf": {"interp": 0.02, "crop_px": 96, "scale_schedule": "full"},
+                                        "box": {"refine": False}, "longterm": {"patience": 7}})
+    from_strings = tracker_settings("frames", {"dcf.interp": "0.02", "dcf.crop_px": "96",
+                                               "dcf.scale_schedule": "full", "box.refine": "false",
+                                               "longterm.patience": "7"}, strings=True)
+    spec = make_tracker("frames-random:dcf.interp=0.02,dcf.crop_px=96,dcf.scale_schedule=full,"
+                        "box.refine=false,longterm.patience=7")
+    assert isinstance(spec, LongTermTracker)
+    assert typed == from_strings
+    assert typed.fusion == _local(spec).config and typed.longterm == spec.config
+    assert typed.fusion.mode == "frames" and typed.fusion.fusion == "features"  # the preset's, under them
+    assert typed.longterm is not None and typed.longterm.switcher.patience == 7
+    # a TOML integer is a fine number; the value is stored as the option's type
+    assert tracker_options("fusion", {"dcf": {"interp": 1, "min_psr": 5}})["dcf"]["interp"] == 1.0
+    assert isinstance(tracker_options("fusion", {"min_psr": 5})["dcf"]["min_psr"], float)
+    # options given to make_tracker (a TOML table) go over the spec's, per option
+    tracker = make_tracker("fusion-random:dcf.interp=0.02,dcf.crop_px=96",
+                           {"dcf": {"interp": 0.03, "min_psr": 3}})
+    c = _local(tracker).config
+    assert (c.interp, c.min_psr, c.crop_px) == (0.03, 3.0, 96)
+
+
+def test_longterm_options_reach_the_layer() -> None:
+    tracker = make_tracker("fusion-random:longterm.patience=7,longterm.coast_frames=2,"
+                           "longterm.accept_similarity=0.7,longterm.redetect_interval=3,longterm.cme=false,"
+                           "longterm.reposition=false,longterm.reposition_px=4,longterm.veto_local=false,"
+                           "longterm.use_events=false")
+    assert isinstance(tracker, LongTermTracker)
+    expected = dataclasses.replace(
+        LongTermConfig(), switcher=dataclasses.replace(LongTermConfig().switcher, patience=7), coast_frames=2,
+        accept_similarity=0.7, redetect_interval=3, cme=False, reposition=False, reposition_px=4.0,
+        veto_local=False, use_events=False)
+    assert tracker.config == expected
+    assert not _local(tracker).defer_learning  # veto_local=false leaves the model update alone
+    # the defaults are LongTermConfig's, not restated
+    effective = effective_tracker_options("fusion")["longterm"]
+    d = LongTermConfig()
+    assert effective == {"enabled": True, "cme": d.cme, "reposition": d.reposition,
+                         "reposition_px": d.reposition_px, "veto_local": d.veto_local,
+                         "patience": d.switcher.patience, "coast_frames": d.coast_frames,
+                         "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
+                         "use_events": d.use_events}
 
 
 def test_typed_values_are_strict() -> None:
-    for options, message in (({"crop_px": 96.0}, "crop_px=96.0 is not an integer"),
-                             ({"interp": True}, "interp=True is not a number"),
-                             ({"box_refine": 1}, "box_refine=1 is not true or false"),
-                             ({"fusion": 3}, "fusion=3 is not one of 'features', 'responses'")):
+    for options, key, message in (
+            ({"dcf": {"crop_px": 96.0}}, "dcf.crop_px", "dcf.crop_px=96.0 is not an integer"),
+            ({"interp": True}, "interp", "interp=True is not a number"),
+            ({"box": {"refine": 1}}, "box.refine", "box.refine=1 is not true or false"),
+            ({"fusion": 3}, "fusion", "fusion=3 is not one of 'features', 'responses'"),
+            ({"longterm": {"patience": 2.5}}, "longterm.patience",
+             "longterm.patience=2.5 is not an integer")):
         with pytest.raises(TrackerOptionError, match=message) as ei:
             tracker_options("fusion", options)
-        assert ei.value.key == next(iter(options))
+        assert ei.value.key == key
 
 
 @pytest.mark.parametrize(("spec", "key", "message"), [
     ("nope", None, "unknown tracker 'nope'"),
     ("csrt:interp=0.1", None, "takes no options"),
-    ("frames:zzz=1", "zzz", "frames: unknown option 'zzz'; options: aspect_step, "),
+    ("frames:zzz=1", "zzz", r"frames: unknown option 'zzz'; the options are grouped: dcf\.\*, net\.\*"),
+    ("frames:dcf.zzz=1", "dcf.zzz", "frames: unknown option 'dcf.zzz'; dcf options: crop_px, padding, "),
+    ("frames:nope.interp=1", "nope.interp", "frames: unknown option 'nope.interp'; the options are grouped"),
+    ("frames:box.box_refine=1", "box.box_refine", "unknown option 'box.box_refine'; box options: refine, "),
+    ("frames:dcf=1", "dcf", "'dcf' is a group of options: give dcf.NAME=VALUE"),
     ("frames:interp", None, "bad tracker option 'interp' in 'frames:interp': expected key=value"),
     ("frames:mode=events", "mode", "unknown option 'mode'"),  # the name sets the mode
+    ("frames:fusion.mode=events", "fusion.mode", "unknown option 'fusion.mode'"),
+    ("frames:fusion.fusion=bogus", "fusion.fusion",
+     r"frames: fusion.fusion='bogus' is not one of 'features', 'responses'"),
     ("frames:fusion=bogus", "fusion", r"frames: fusion='bogus' is not one of 'features', 'responses'"),
-    ("frames:interp=2", "interp", r"frames: interp=2 is out of range \(0, 1\]"),
-    ("fusion:box_authority=-1", "box_authority", r"fusion: box_authority=-1 is out of range \[0, 1\]"),
+    ("frames:dcf.interp=2", "dcf.interp", r"frames: dcf.interp=2 is out of range \(0, 1\]"),
+    ("frames:interp=2", "interp", r"frames: interp=2 is out of range \(0, 1\]"),  # as given
+    ("fusion:box.authority=-1", "box.authority", r"fusion: box.authority=-1 is out of range \[0, 1\]"),
     ("fusion:box_rate=0", "box_rate", r"fusion: box_rate=0 is out of range \(0, 1\]"),
-    ("fusion:min_psr=abc", "min_psr", "fusion: min_psr='abc' is not a number"),
-    ("fusion:crop_px=6.5", "crop_px", "fusion: crop_px='6.5' is not an integer"),
-    ("fusion:crop_px=60", "crop_px", "fusion: crop_px=60 must be a multiple of 8"),
-    ("fusion:crop_px=4", "crop_px", r"fusion: crop_px=4 is out of range \[8, 1024\]"),
-    ("fusion:num_scales=4", "num_scales", "num_scales=4 must be odd"),
-    ("fusion:scale_schedule=sometimes", "scale_schedule",
-     "scale_schedule='sometimes' is not one of 'full', 'alternate'"),
-    ("fusion:ir_events=maybe", "ir_events", "ir_events='maybe' is not true or false"),
-    ("fusion:min_window_px=nan", "min_window_px", r"min_window_px=nan is out of range \[0, inf\)"),
-    ("fusion:update_ratio=1", "update_ratio", r"update_ratio=1 is out of range \[0, 1\)"),
+    ("fusion:dcf.min_psr=abc", "dcf.min_psr", "fusion: dcf.min_psr='abc' is not a number"),
+    ("fusion:dcf.crop_px=6.5", "dcf.crop_px", "fusion: dcf.crop_px='6.5' is not an integer"),
+    ("fusion:dcf.crop_px=60", "dcf.crop_px", "fusion: dcf.crop_px=60 must be a multiple of 8"),
+    ("fusion:dcf.crop_px=4", "dcf.crop_px", r"fusion: dcf.crop_px=4 is out of range \[8, 1024\]"),
+    ("fusion:dcf.num_scales=4", "dcf.num_scales", "dcf.num_scales=4 must be odd"),
+    ("fusion:dcf.scale_schedule=sometimes", "dcf.scale_schedule",
+     "dcf.scale_schedule='sometimes' is not one of 'full', 'alternate'"),
+    ("fusion:fusion.ir_events=maybe", "fusion.ir_events", "fusion.ir_events='maybe' is not true or false"),
+    ("fusion:dcf.min_window_px=nan", "dcf.min_window_px",
+     r"dcf.min_window_px=nan is out of range \[0, inf\)"),
+    ("fusion:fusion.update_ratio=1", "fusion.update_ratio",
+     r"fusion.update_ratio=1 is out of range \[0, 1\)"),
+    ("fusion:net.num_bins=0", "net.num_bins", r"net.num_bins=0 is out of range \[1, 64\]"),
+    ("fusion:longterm.enabled=maybe", "longterm.enabled", "longterm.enabled='maybe' is not true or false"),
+    ("fusion:longterm.patience=0", "longterm.patience", r"longterm.patience=0 is out of range \[1, 10000\]"),
+    ("fusion:longterm.accept_similarity=2", "longterm.accept_similarity",
+     r"longterm.accept_similarity=2 is out of range \[-1, 1\]"),
+    ("fusion:longterm.coast_frames=5", "longterm.coast_frames",
+     r"fusion: longterm.coast_frames \(5\) must be below longterm.patience \(5\)"),
+    ("fusion:longterm.verifier=ncc", "longterm.verifier",
+     "unknown option 'longterm.verifier'; longterm options: "),
 ])
 def test_bad_specs_name_the_problem(spec: str, key: str | None, message: str) -> None:
     with pytest.raises(ValueError, match=message):
@@ -144,6 +253,8 @@ def test_direct_construction_checks_the_same_ranges() -> None:
     assert ei.value.key == "box_authority"
     with pytest.raises(OptionError, match="scale_schedule='x' is not one of"):
         FusionConfig(scale_schedule="x")  # type: ignore[arg-type]
+    with pytest.raises(OptionError, match="crop_px=60 must be a multiple of 8"):
+        FusionConfig(crop_px=60)
     assert 0.5 in Range(0, 1) and 0 not in Range(0, 1, lo_open=True) and True not in Range(0, 1)
     assert str(Range(0, 1, hi_open=True)) == "[0, 1)" and str(Range(0, math.inf, lo_open=True)) == "(0, inf)"
     assert math.inf not in Range(0, math.inf)
@@ -151,20 +262,65 @@ def test_direct_construction_checks_the_same_ranges() -> None:
     assert nan not in Range(-math.inf, math.inf)
 
 
-def test_effective_options_are_a_plain_dict() -> None:
-    opts = effective_tracker_options("fusion:interp=0.02")
-    assert opts == {**{k: v for k, v in _TODAY_BASE.items() if k != "mode"}, "interp": 0.02}
-    assert effective_tracker_options("frames", {"crop_px": 96})["crop_px"] == 96
-    assert effective_tracker_options("frames")["fusion"] == "features"
+def test_effective_options_are_nested_and_valid_again() -> None:
+    opts = effective_tracker_options("fusion:dcf.interp=0.02")
+    flat = {f"{g}.{k}": v for g, group in opts.items() for k, v in group.items()}
+    expected = {k: v for k, v in _TODAY_BASE.items() if k != "mode"}
+    by_field = {f: flat[f"{g}.{f.removeprefix(g + '_')}"]
+                for g, fields in OPTION_GROUPS.items() for f in fields}
+    assert by_field == {**expected, "interp": 0.02}
+    assert opts["longterm"]["enabled"] is True
+    assert effective_tracker_options("frames", {"crop_px": 96})["dcf"]["crop_px"] == 96
+    assert effective_tracker_options("frames")["fusion"]["fusion"] == "features"
+    assert effective_tracker_options("frames:longterm.enabled=false")["longterm"]["enabled"] is False
     assert effective_tracker_options("csrt") == {}
     # the dict is valid options again
-    assert tracker_config("frames", effective_tracker_options("frames")) == preset_config("frames")
+    assert tracker_settings("frames", effective_tracker_options("frames")) == tracker_settings("frames")
+    off = effective_tracker_options("frames:longterm=false")
+    assert tracker_settings("frames", off) == tracker_settings("frames", {"longterm": {"enabled": False}})
 
 
 def test_format_round_trips() -> None:
-    options: dict[str, object] = {"interp": 0.1 + 0.2, "crop_px": 96, "box_refine": False,
-                                  "fusion": "features"}
+    options: dict[str, dict[str, object]] = {"dcf": {"interp": 0.1 + 0.2, "crop_px": 96},
+                                             "fusion": {"fusion": "features"}, "box": {"refine": False},
+                                             "longterm": {"enabled": False}}
     spec = format_tracker_spec("fusion", options)
-    assert spec == "fusion:interp=0.30000000000000004,crop_px=96,box_refine=false,fusion=features"
+    assert spec == ("fusion:dcf.interp=0.30000000000000004,dcf.crop_px=96,fusion.fusion=features,"
+                    "box.refine=false,longterm.enabled=false")
     assert parse_tracker_spec(spec) == ("fusion", options)
     assert format_tracker_spec("csrt", {}) == "csrt"
+
+
+def _sim_observations(n_frames: int = 16) -> tuple[list[Observation], BoxPx]:
+    """The smoke suite's visible car (160x120, events; its first ``n_frames``), as the service
+    sees it."""
+    from sim.sequence import render_sequence
+    from sim.suites import suite_specs
+
+    seq = render_sequence(dataclasses.replace(suite_specs("smoke")[0], n_frames=n_frames))
+    ts = seq.timestamps_us
+    obs = []
+    for k in range(len(seq)):
+        t0 = int(ts[k - 1]) if k else seq.events.t0_us
+        obs.append(Observation(int(ts[k]), Frame(int(ts[k]), seq.frames[k], seq.modality),
+                               seq.events.slice(t0, int(ts[k]))))
+    assert np.isfinite(seq.boxes).all()  # visible throughout
+    return obs, BoxPx(*seq.boxes[0])
+
+
+def test_the_layer_keeps_the_shipped_trackers_boxes_on_a_visible_target() -> None:
+    """``fusion`` with the layer (the default) gives the boxes of ``fusion`` without it, bit for
+    bit, on a short sim sequence where the target stays visible; the wrapper forwards the fusion
+    tracker's ``voxelise`` phase (the service reads it) and restarts from scratch on initialize."""
+    obs, box = _sim_observations()
+    wrapped, bare = make_tracker("fusion"), make_tracker("fusion:longterm.enabled=false")
+    assert isinstance(wrapped, LongTermTracker) and isinstance(wrapped, PhaseTimed)
+    runs = {}
+    for name, tracker in (("wrapped", wrapped), ("bare", bare)):
+        tracker.initialize(obs[0], box)
+        runs[name] = [tracker.update(o) for o in obs[1:]]
+    assert runs["wrapped"] == runs["bare"]
+    assert all(r.state is TrackState.TRACKING for r in runs["wrapped"])
+    assert wrapped.last_phase_ms["voxelise"] > 0.0 and "cme" in wrapped.last_phase_ms
+    wrapped.initialize(obs[0], box)  # a reused tracker starts afresh
+    assert [wrapped.update(o) for o in obs[1:]] == runs["bare"]

@@ -187,8 +187,8 @@ def test_shipped_weights_load_with_provenance() -> None:
     for key in ("command", "seed", "data_suite", "git_commit", "date_utc", "steps_done", "loss_curve"):
         assert key in loaded.provenance, key
     assert loaded.provenance["data_suite"] == "hdr-train"
-    trained = make_tracker("fusion").net  # type: ignore[attr-defined]
-    random = make_tracker("fusion-random").net  # type: ignore[attr-defined]
+    trained = make_tracker("fusion:longterm.enabled=false").net  # type: ignore[attr-defined]
+    random = make_tracker("fusion-random:longterm.enabled=false").net  # type: ignore[attr-defined]
     assert torch.equal(trained.feat_e.conv1.weight, loaded.net.feat_e.conv1.weight)
     assert not torch.equal(trained.feat_e.conv1.weight, random.feat_e.conv1.weight)
     # the shipped recipe trains the event branch only: the frame branch is the seeded init

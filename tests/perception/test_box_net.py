@@ -335,12 +335,13 @@ def test_trained_box_net_recentres_an_offset_box(blob_net: BoxNet) -> None:
 def test_registry_gives_the_frame_trackers_the_box_net() -> None:
     if shipped_box_net() is None:
         pytest.skip("no shipped box net")
+    off = ":longterm.enabled=false"  # the fusion tracker alone, not inside the long-term layer
     for name in ("fusion", "frames", "fusion-star"):
-        assert make_tracker(name).box_net is not None  # type: ignore[attr-defined]
-    assert make_tracker("events").box_net is None  # type: ignore[attr-defined]  (it reads no frames)
+        assert make_tracker(name + off).box_net is not None  # type: ignore[attr-defined]
+    assert make_tracker("events" + off).box_net is None  # type: ignore[attr-defined]  (it reads no frames)
     assert FusionTracker(FusionConfig(mode="events"), box_net=BoxNet()).box_net is None
-    assert make_tracker("fusion-random").box_net is None  # type: ignore[attr-defined]
-    assert make_tracker("fusion:box_refine=false").box_net is None  # type: ignore[attr-defined]
+    assert make_tracker("fusion-random" + off).box_net is None  # type: ignore[attr-defined]
+    assert make_tracker("fusion:box.refine=false" + off.replace(":", ",")).box_net is None  # type: ignore[attr-defined]
 
 
 def test_box_net_is_not_used_while_coasting() -> None:

@@ -6,6 +6,7 @@ Classical parts only (no learned weights); the learned verifier plugs in as a
 """
 
 from perception.tracking.longterm.layer import (
+    GatedLearning,
     LongTermConfig,
     LongTermTracker,
     ReportsConfidence,
@@ -21,6 +22,7 @@ __all__ = [
     "CameraMotion",
     "Candidate",
     "Evidence",
+    "GatedLearning",
     "LongTermConfig",
     "LongTermTracker",
     "MotionConfig",

@@ -6,11 +6,14 @@ local tracker untouched, or reported ``LOST`` while searching):
 
 1. **CME** (:mod:`.motion`): the frame is downscaled and its corners found; the camera motion from
    the latest reliable frame among the last ``reference_age`` (:class:`~.motion.ReferenceBuffer`)
-   maps that frame's box into this frame: the *prior*. The :class:`~perception.tracking.base.
-   Tracker` protocol has no way to hand a search region to the local tracker, so the prior reaches
-   it only when it also implements :class:`Repositionable` (none of the shipped trackers does
-   yet); otherwise the prior is used only while searching, as one more re-detection candidate,
-   and is exposed as :attr:`LongTermTracker.prior`.
+   maps that frame's box into this frame: the *prior* (:attr:`LongTermTracker.prior`, one more
+   re-detection candidate while searching). A local tracker that implements
+   :class:`Repositionable` (the fusion tracker) also has its search region moved before it runs:
+   its own last box moved by the camera motion since the previous frame (the reference's motion
+   when the reference is the previous frame, else composed from this and the previous frame's
+   motion from the same reference), only when that moves a box edge by ``reposition_px`` or
+   more (a still camera's estimate is sub-pixel noise the local search absorbs; so a still
+   camera leaves the local tracker's results bit-identical).
 2. **Local tracker**, then the **evidence** (:class:`~.switcher.Evidence`): its score, its PSR
    when it has one (:class:`ReportsConfidence`, e.g. ``FusionTracker.confidence``), and the
    verifier's similarity of its box to the stored reliable samples.
@@ -20,8 +23,9 @@ local tracker untouched, or reported ``LOST`` while searching):
    consecutive low frames the layer starts searching.
 4. **Updater** (:mod:`.updater`): only frames the gate passes are added to the bounded sample
    memory (every ``sample_interval`` frames at most), taught to the verifier and kept as CME
-   references. The gate cannot reach the local tracker's own model update (the protocol runs
-   locate and learn in one ``update`` call); see the limitation notes in the report / docs.
+   references. A local tracker that implements :class:`GatedLearning` (the fusion tracker) keeps
+   its model update pending during ``update``; the layer applies it unless the frame is low
+   (``veto_local``), so a box the verifier rejects does not teach the local model either.
 5. **Re-detection** (:mod:`.redetect`), every ``redetect_interval`` frames while searching:
    template candidates from the first (operator) and the latest reliable sample, event blobs when
    the observation has events on the frame's sensor size, and the prior; Algorithm 1's shape
@@ -30,6 +34,9 @@ local tracker untouched, or reported ``LOST`` while searching):
    ``REDETECTED`` with that box (the CME references are dropped: the track is discontinuous, and
    a re-detected frame never serves as one). Otherwise ``LOST`` with ``box=None`` and the best
    candidate's similarity as the score.
+
+Initialised without a frame (an event-only stream), the layer has nothing to verify against and
+passes the local tracker through until the next :meth:`LongTermTracker.initialize`.
 
 Pure: no files, clocks for results, or global state; ``last_phase_ms`` times the phases for the
 service's latency breakdown (:class:`~perception.tracking.base.PhaseTimed`), as the fusion
@@ -59,6 +66,7 @@ from perception.tracking.longterm.motion import (
     ReferenceBuffer,
     estimate_motion,
     prepare_frame,
+    relative_motion,
     warp_box,
 )
 from perception.tracking.longterm.redetect import (
@@ -81,7 +89,7 @@ from perception.tracking.longterm.updater import (
 from perception.tracking.longterm.verifier import NCCVerifier, Verifier
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
-__all__ = ["LongTermConfig", "LongTermTracker", "ReportsConfidence", "Repositionable"]
+__all__ = ["GatedLearning", "LongTermConfig", "LongTermTracker", "ReportsConfidence", "Repositionable"]
 
 
 @runtime_checkable
@@ -92,6 +100,18 @@ class Repositionable(Protocol):
 
     def reposition(self, box: BoxPx) -> None:
         """Search around ``box`` (pixels) on the next ``update``."""
+
+
+@runtime_checkable
+class GatedLearning(Protocol):
+    """A local tracker whose model update can be vetoed: with ``defer_learning`` set, ``update``
+    keeps its model update pending, and ``settle(learn)`` applies it (``True``) or drops it; a
+    pending update not settled is applied by the next ``update``."""
+
+    defer_learning: bool
+
+    def settle(self, learn: bool) -> None:
+        """Apply or drop the last update's pending model update."""
 
 
 class _HasPsr(Protocol):
@@ -117,6 +137,13 @@ class LongTermConfig:
     redetect: RedetectConfig = field(default_factory=RedetectConfig)
     cme: bool = True
     """Estimate camera motion every frame (off: no prior, no reference frames)."""
+    reposition: bool = True
+    """Move a :class:`Repositionable` local tracker's search region by the camera motion."""
+    reposition_px: float = 2.0
+    """Least movement of a box edge (pixels) by the camera motion since the previous frame for a
+    reposition; smaller motions are left to the local tracker's own search."""
+    veto_local: bool = True
+    """Drop a :class:`GatedLearning` local tracker's model update on low-confidence frames."""
     reference_age: int = 10
     """The CME reference is the latest reliable frame among this many (seed C: 10)."""
     memory_size: int = 8
@@ -149,6 +176,8 @@ class LongTermConfig:
                 raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
         if not (math.isfinite(self.min_crop_px) and self.min_crop_px >= 3.0):
             raise ValueError(f"min_crop_px must be finite and >= 3, got {self.min_crop_px}")
+        if not (math.isfinite(self.reposition_px) and self.reposition_px >= 0.0):
+            raise ValueError(f"reposition_px must be finite and >= 0, got {self.reposition_px}")
         if not math.isfinite(self.accept_similarity):
             raise ValueError(f"accept_similarity must be finite, got {self.accept_similarity}")
         if self.coast_frames >= self.switcher.patience:
@@ -169,9 +198,11 @@ class LongTermTracker:
     ``name`` is the local tracker's with ``+lt``. ``verifier`` defaults to :class:`NCCVerifier`.
     After each :meth:`update`: :attr:`motion` (the CME estimate, ``None`` without a reference),
     :attr:`prior` (the reference box moved by it), :attr:`evidence` (``None`` on search frames),
-    :attr:`searching`, :attr:`last_phase_ms` (``cme``, ``local``, ``verify``, ``redetect``, plus
-    the local tracker's own phases under their own names, e.g. the fusion tracker's
-    ``voxelise``, which the service reads).
+    :attr:`searching`, :attr:`repositioned` (the box the local tracker was moved to before it
+    ran, else ``None``), :attr:`last_phase_ms` (``cme``, ``local``, ``verify``, ``redetect``,
+    plus the local tracker's own phases under their own names, e.g. the fusion tracker's
+    ``voxelise``, which the service reads). A :class:`GatedLearning` local tracker gets
+    ``defer_learning`` set here when ``config.veto_local``.
     """
 
     def __init__(self, local: Tracker, config: LongTermConfig | None = None,
@@ -186,6 +217,22 @@ class LongTermTracker:
         self.prior: BoxPx | None = None
         self.evidence: Evidence | None = None
         self.searching = False
+        self.repositioned: BoxPx | None = None
+        self._gated: GatedLearning | None = None
+        """The local tracker, when the layer settles its model updates."""
+        if self.config.veto_local and isinstance(local, GatedLearning):
+            local.defer_learning = True
+            self._gated = local
+        self._movable: Repositionable | None = local if isinstance(local, Repositionable) else None
+        """The local tracker, when its search can be moved."""
+        self._local_box: BoxPx | None = None
+        """The local tracker's last box (what a reposition moves)."""
+        self._motion_from: tuple[int, CameraMotion] | None = None
+        """This frame's reference index and the (ok) motion from it."""
+        self._prev_motion: tuple[int, CameraMotion] | None = None
+        """The same for the previous frame."""
+        self._blind = False
+        """Initialised without a frame: the local tracker passes through."""
         self._memory = SampleMemory(self.config.memory_size, self.config.sample_interval)
         self._refs = ReferenceBuffer(self.config.reference_age)
         self._switch = SwitcherState()
@@ -205,28 +252,34 @@ class LongTermTracker:
 
     # ------------------------------------------------------------------ protocol
     def initialize(self, obs: Observation, box: BoxPx) -> None:
-        """Start from scratch on ``box`` in ``obs`` (which needs a frame). The first sample is the
-        box's crop (its part inside the image when it overlaps the border)."""
-        if obs.frame is None:
-            raise ValueError(f"{self.name}: the long-term layer needs a frame to initialise on")
-        gray = to_gray(obs.frame.image)
-        sample = make_sample(gray, box, obs.t_us, self.config.min_crop_px)
-        inside = clip_px(box, gray.shape[1], gray.shape[0])
-        if sample is None and inside is not None:  # an operator's box over the image border
-            sample = make_sample(gray, inside, obs.t_us, self.config.min_crop_px)
-        if sample is None:
-            raise ValueError(f"{self.name}: init box {box} is empty or outside the image")
+        """Start from scratch on ``box`` in ``obs``. The first sample is the box's crop (its part
+        inside the image when it overlaps the border); without a frame the layer passes the local
+        tracker through (module docstring)."""
+        gray = sample = None
+        if obs.frame is not None:
+            gray = to_gray(obs.frame.image)
+            sample = make_sample(gray, box, obs.t_us, self.config.min_crop_px)
+            inside = clip_px(box, gray.shape[1], gray.shape[0])
+            if sample is None and inside is not None:  # an operator's box over the image border
+                sample = make_sample(gray, inside, obs.t_us, self.config.min_crop_px)
+            if sample is None:
+                raise ValueError(f"{self.name}: init box {box} is empty or outside the image")
+        self._ready = False
         self.local.initialize(obs, box)
-        self.verifier.initialize(gray, box)
-        self._memory.reset(sample, 0)
-        self._refs.clear()
+        self.motion, self.prior, self.evidence, self.repositioned = None, None, None, None
+        self.last_phase_ms = self._phases = {}
+        self._prev_motion = self._motion_from = None
+        self._local_box = box
         self._switch = SwitcherState()
         self._index = 0
         self.searching = False
-        self.motion, self.prior, self.evidence = None, None, None
-        self.last_phase_ms = self._phases = {}
-        if self.config.cme:
-            self._refs.push(0, prepare_frame(gray, self.config.motion), box, reliable=True)
+        self._refs.clear()
+        self._blind = gray is None or sample is None
+        if gray is not None and sample is not None:
+            self.verifier.initialize(gray, box)
+            self._memory.reset(sample, 0)
+            if self.config.cme:
+                self._refs.push(0, prepare_frame(gray, self.config.motion), box, reliable=True)
         self._ready = True
 
     def update(self, obs: Observation) -> TrackResult:
@@ -235,22 +288,21 @@ class LongTermTracker:
             raise RuntimeError(f"{self.name}: update() called before initialize()")
         self._index += 1
         self.last_phase_ms = self._phases = {}
-        self.evidence = None
-        if obs.frame is None:  # nothing to verify or search in
-            self.motion, self.prior = None, None
-            return self._lost(obs, 0.0) if self.searching else self._local_update(obs)
+        self.evidence, self.repositioned = None, None
+        if obs.frame is None or self._blind:
+            return self._frameless(obs)
         gray = to_gray(obs.frame.image)
         with self._timed("cme"):
             mframe = self._camera_motion(gray)
         if self.searching:
             return self._search(obs, gray)
-        if self.prior is not None and isinstance(self.local, Repositionable):
-            self.local.reposition(self.prior)
+        self._reposition()
         result = self._local_update(obs)
         with self._timed("verify"):
             evidence = self._evidence(gray, result)
         self.evidence = evidence
         self._switch = advance(self._switch, evidence, self.config.switcher)
+        self._settle(self._switch.low_run == 0)
         if self._switch.low_run == 0:
             self._learn(obs, gray, mframe, result, evidence)
             return result
@@ -262,9 +314,54 @@ class LongTermTracker:
         return self._lost(obs, _finite(evidence.similarity))
 
     # ------------------------------------------------------------------ steps
+    def _frameless(self, obs: Observation) -> TrackResult:
+        """A step with nothing to verify or search in: the local tracker's, or LOST while searching."""
+        self.motion, self.prior = None, None
+        self._prev_motion = self._motion_from = None
+        if self.searching:
+            return self._lost(obs, 0.0)
+        result = self._local_update(obs)
+        self._settle(True)
+        return result
+
+    def _settle(self, learn: bool) -> None:
+        """Let a gated local tracker apply (``learn``) or drop this frame's model update."""
+        if self._gated is not None:
+            self._gated.settle(learn)
+
+    def _reposition(self) -> None:
+        """Move a :class:`Repositionable` local tracker's search by the camera motion since the
+        previous frame (module docstring, step 1)."""
+        cfg, box, local = self.config, self._local_box, self._movable
+        if not cfg.reposition or box is None or local is None:
+            return
+        step = self._step_motion()
+        if step is None:
+            return
+        moved = warp_box(box, step)
+        edges = (moved.x - box.x, moved.y - box.y, moved.x + moved.w - box.x - box.w,
+                 moved.y + moved.h - box.y - box.h)
+        if max(map(abs, edges)) >= cfg.reposition_px:
+            local.reposition(moved)
+            self.repositioned = moved
+
+    def _step_motion(self) -> CameraMotion | None:
+        """The camera motion from the previous frame to this one, when it is known."""
+        now, before = self._motion_from, self._prev_motion
+        if now is None:
+            return None
+        ref, motion = now
+        if ref == self._index - 1:
+            return motion
+        if before is None or before[0] != ref:
+            return None
+        step = relative_motion(motion, before[1])
+        return step if step.ok else None
+
     def _local_update(self, obs: Observation) -> TrackResult:
         with self._timed("local"):
             result = self.local.update(obs)
+        self._local_box = result.box
         phases = getattr(self.local, "last_phase_ms", None)  # PhaseTimed, duck-typed (cheaper)
         if isinstance(phases, Mapping):
             for key, value in phases.items():
@@ -275,6 +372,7 @@ class LongTermTracker:
     def _camera_motion(self, gray: npt.NDArray[np.uint8]) -> MotionFrame | None:
         """Prepare the frame and estimate the motion from the reference (sets motion, prior)."""
         self.motion, self.prior = None, None
+        self._prev_motion, self._motion_from = self._motion_from, None
         ref = self._refs.reference(self._index) if self.config.cme else None
         if ref is None and (self.searching or not self.config.cme):
             return None  # a search frame never becomes a reference: nothing to prepare it for
@@ -283,6 +381,7 @@ class LongTermTracker:
             self.motion = estimate_motion(ref.frame, mframe, self.config.motion)
             if self.motion.ok:
                 self.prior = warp_box(ref.box, self.motion)
+                self._motion_from = (ref.index, self.motion)
         return mframe
 
     def _evidence(self, gray: npt.NDArray[np.uint8], result: TrackResult) -> Evidence:
@@ -349,6 +448,7 @@ class LongTermTracker:
         self._refs.clear()
         self._switch = SwitcherState()
         self.searching = False
+        self._local_box, self._prev_motion, self._motion_from = box, None, None
         return TrackResult(obs.t_us, box, float(score), TrackState.REDETECTED)
 
     @staticmethod

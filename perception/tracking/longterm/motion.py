@@ -41,6 +41,7 @@ __all__ = [
     "ReferenceBuffer",
     "estimate_motion",
     "prepare_frame",
+    "relative_motion",
     "warp_box",
 ]
 
@@ -223,6 +224,26 @@ def estimate_motion(ref: MotionFrame, cur: MotionFrame, config: MotionConfig) ->
         return CameraMotion.failed(tracked, inliers)
     motion = CameraMotion(_to_full(fit64, ref.scale_xy), inliers, tracked, inliers / tracked, ok=True)
     return motion if _plausible(motion, config) else CameraMotion.failed(tracked, inliers)
+
+
+def relative_motion(to_cur: CameraMotion, to_prev: CameraMotion) -> CameraMotion:
+    """The motion from the previous frame to the current one, given both frames' motion from the
+    same reference: ``to_cur ∘ to_prev⁻¹`` (full-resolution pixels). Not ok when either is not,
+    or ``to_prev`` is singular; its inlier counts are the smaller of the two."""
+    if not (to_cur.ok and to_prev.ok):
+        return CameraMotion.failed()
+    a00, a01, a02, a10, a11, a12 = to_prev.affine
+    det = a00 * a11 - a01 * a10
+    if not (math.isfinite(det) and abs(det) > 1e-9):
+        return CameraMotion.failed()
+    inv = np.array([[a11 / det, -a01 / det, (a01 * a12 - a11 * a02) / det],
+                    [-a10 / det, a00 / det, (a10 * a02 - a00 * a12) / det], [0.0, 0.0, 1.0]])
+    cur = np.vstack([to_cur.matrix, [0.0, 0.0, 1.0]])
+    m = (cur @ inv)[:2]
+    affine: Affine = (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]),
+                      float(m[1, 0]), float(m[1, 1]), float(m[1, 2]))
+    inliers, tracked = min(to_cur.inliers, to_prev.inliers), min(to_cur.tracked, to_prev.tracked)
+    return CameraMotion(affine, inliers, tracked, inliers / tracked if tracked else 0.0, ok=True)
 
 
 def warp_box(box: BoxPx, motion: CameraMotion) -> BoxPx:

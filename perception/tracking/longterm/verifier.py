@@ -1,9 +1,15 @@
 """The verifier slot (seed C §3.3: an MDNet scores the local tracker's box and each re-detection
 candidate), with a classical normalised-cross-correlation implementation.
 
-A later step plugs a learned verifier in (seed A's dual-input net, RT-MDNet-style); anything with
-the three methods of :class:`Verifier` fits. Scores are "higher is more like the target"; the
-layer's thresholds are in the verifier's own units (NCC: -1..1).
+A learned verifier (seed A's dual-input net, RT-MDNet-style:
+:class:`~perception.tracking.longterm.verifier_net.NetVerifier`) plugs in the same way; anything
+with the three methods of :class:`Verifier` fits. Scores are "higher is more like the target"; the
+layer's thresholds are in the verifier's own units (NCC: -1..1; the net: a probability, 0..1).
+
+A verifier that scores short *clips* (the last few frames and their events at the same box) also
+implements the optional :class:`ObservesFrames`: its :meth:`~ObservesFrames.observe` wants every
+frame, with the observation's events, before any :meth:`Verifier.score` of that frame. The NCC
+verifier does not need it (one frame, no events).
 """
 
 from __future__ import annotations
@@ -17,11 +23,12 @@ import numpy as np
 import numpy.typing as npt
 
 from perception.boxes import clip_px
+from perception.events import EventPacket
 from perception.tracking.longterm.redetect import MIN_TEMPLATE_STD
 from perception.tracking.longterm.updater import Sample
 from perception.types import BoxPx
 
-__all__ = ["NCCVerifier", "Verifier"]
+__all__ = ["NCCVerifier", "ObservesFrames", "Verifier"]
 
 
 @runtime_checkable
@@ -46,6 +53,23 @@ class Verifier(Protocol):
     def score(self, gray: npt.NDArray[np.uint8], boxes: Sequence[BoxPx],
               memory: Sequence[Sample]) -> tuple[float, ...]:
         """One finite score per box, higher = more like the target."""
+
+
+@runtime_checkable
+class ObservesFrames(Protocol):
+    """Optional for a :class:`Verifier` that scores clips: it is shown every frame.
+
+    The caller (the long-term layer) calls :meth:`observe` once per frame that has an image,
+    before any :meth:`Verifier.score` (or :meth:`Verifier.initialize`) on that frame, with the same
+    ``gray`` array it then scores. ``events`` is the observation's packet (the events of
+    ``[t_{k-1}, t_k)`` on a sensor pixel-aligned with the frame) or ``None`` without an event
+    camera (thermal IR, frames mode); a verifier treats a packet on another sensor size as
+    ``None``. A clip verifier that is not shown a frame takes it from :meth:`Verifier.score`'s
+    ``gray`` (without events), so a caller that never calls :meth:`observe` still works.
+    """
+
+    def observe(self, gray: npt.NDArray[np.uint8], events: EventPacket | None) -> None:
+        """Remember this frame (and its events) as the newest of the clip."""
 
 
 class NCCVerifier:

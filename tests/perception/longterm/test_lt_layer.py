@@ -13,7 +13,13 @@ from lt_synth import FRAME_US, background, blocky, disappearing_target, noisy, o
 from perception.boxes import iou
 from perception.events import EventPacket, make_events
 from perception.tracking import PhaseTimed, Tracker
-from perception.tracking.longterm import LongTermConfig, LongTermTracker, ReportsConfidence, Repositionable
+from perception.tracking.longterm import (
+    GatedLearning,
+    LongTermConfig,
+    LongTermTracker,
+    ReportsConfidence,
+    Repositionable,
+)
 from perception.tracking.longterm.switcher import SwitcherConfig
 from perception.tracking.opencv import OpenCVTracker
 from perception.types import BoxPx, Observation, TrackResult, TrackState
@@ -201,15 +207,60 @@ def test_events_only_steps_pass_through() -> None:
     assert lt.motion is None and lt.evidence is None
 
 
+def test_event_only_init_passes_the_local_tracker_through() -> None:
+    """Initialised without a frame (an event camera alone), the layer has nothing to verify
+    against: the local tracker's results pass through, also on later frames, until the next
+    initialize."""
+    box = BoxPx(100.0, 100.0, 24.0, 24.0)
+    local = Scripted([box, None, box, box])
+    lt = LongTermTracker(local)
+    packet = EventPacket(make_events([1], [2], [3], [1]), 320, 240, 0, 10)
+    lt.initialize(Observation(0, None, packet), box)
+    assert local.inits == [(0, box)]
+    results = [lt.update(observation(i, _frame(None))) for i in range(1, 5)]
+    assert results == [TrackResult(i * FRAME_US, b, 0.0 if b is None else 0.9,
+                                   TrackState.LOST if b is None else TrackState.TRACKING)
+                       for i, b in enumerate([box, None, box, box], start=1)]
+    assert lt.evidence is None and lt.motion is None and not lt.searching
+    lt.initialize(observation(0, _frame((100, 100))), box)  # with a frame: the layer is back
+    lt.update(observation(1, _frame((100, 100))))
+    assert lt.evidence is not None
+
+
+class ScriptedGated(ScriptedPsr):
+    """A gated local tracker: records the layer's settle calls."""
+
+    def __init__(self, boxes: list[BoxPx | None], psr: float) -> None:
+        super().__init__(boxes, psr)
+        self.defer_learning = False
+        self.settled: list[bool] = []
+
+    def settle(self, learn: bool) -> None:
+        self.settled.append(learn)
+
+
+def test_low_frames_veto_the_local_model_update() -> None:
+    """The local tracker drifts onto background from frame 3: its model update is applied on the
+    confident frames and dropped on the low ones."""
+    box, drift = BoxPx(100.0, 100.0, 24.0, 24.0), BoxPx(250.0, 30.0, 24.0, 24.0)
+    local = ScriptedGated([box, box, drift, drift], psr=20.0)
+    lt = LongTermTracker(local)
+    assert isinstance(local, GatedLearning) and local.defer_learning
+    lt.initialize(observation(0, _frame((100, 100))), box)
+    states = [lt.update(observation(i, _frame((100, 100)))).state for i in range(1, 5)]
+    assert states == [TrackState.TRACKING, TrackState.TRACKING, TrackState.COASTING, TrackState.LOST]
+    assert local.settled == [True, True, False, False]
+    off = ScriptedGated([box], psr=20.0)
+    LongTermTracker(off, LongTermConfig(veto_local=False))
+    assert not off.defer_learning
+
+
 def test_errors_and_config_validation() -> None:
     lt = LongTermTracker(Scripted([None]))
     with pytest.raises(RuntimeError, match="before initialize"):
         lt.update(observation(0, _frame(None)))
     with pytest.raises(ValueError, match="empty or outside"):
         lt.initialize(observation(0, _frame(None)), BoxPx(400.0, 0.0, 10.0, 10.0))
-    with pytest.raises(ValueError, match="needs a frame"):
-        lt.initialize(Observation(0, None, EventPacket(make_events([1], [2], [3], [1]), 320, 240, 0, 10)),
-                      BoxPx(10.0, 10.0, 10.0, 10.0))
     border = LongTermTracker(Scripted([BoxPx(300.0, 100.0, 20.0, 24.0)]))  # reports the clipped box
     border.initialize(observation(0, _frame((300, 100))), BoxPx(300.0, 100.0, 40.0, 24.0))  # over the edge
     assert border.update(observation(1, _frame((300, 100)))).state is TrackState.TRACKING
@@ -221,3 +272,5 @@ def test_errors_and_config_validation() -> None:
         LongTermConfig(redetect_interval=0)
     with pytest.raises(ValueError, match="accept_similarity"):
         LongTermConfig(accept_similarity=math.nan)
+    with pytest.raises(ValueError, match="reposition_px"):
+        LongTermConfig(reposition_px=-1.0)

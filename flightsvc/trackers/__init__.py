@@ -1,0 +1,324 @@
+"""Tracker registry: names used on the command line → constructors behind the Tracker contract.
+
+The fusion entries (``fusion`` = ``combined`` with response-level fusion, ``fusion-star`` =
+``combined*`` (eq. 18, feature fusion), ``frames``, ``events``) track with the shipped trained
+weights (``perception/tracking/weights/fusion_v2.npz``,
+read here — the ``flightsvc`` side does the file I/O, :mod:`perception.tracking.weights` only
+parses bytes). If that file is missing they fall back to the random init with a warning; a
+present but corrupt file is an error. ``fusion``, ``fusion-star`` and ``frames`` also refine the
+reported box (size, aspect and centre) with the shipped box net (``weights/boxnet_v1.npz``,
+:mod:`perception.tracking.box_net`; without it they report the DCF's box, with a warning;
+``box.refine=false`` turns it off). The ``*-random`` entries are the same feature net with its
+seeded random init and no box net, kept for the trained-vs-random comparison. Every fusion
+entry runs inside the long-term layer (:class:`~perception.tracking.longterm.LongTermTracker`:
+LOST with no box while the target is gone, REDETECTED when found again) unless
+``longterm.enabled=false``; ``csrt`` and ``kcf`` are OpenCV's trackers alone (named baselines).
+
+Options (``--tracker NAME:group.key=value,...`` or the config's ``[tracker.options.GROUP]``
+tables) are nested by group, ``dcf``, ``net``, ``fusion``, ``box`` (the
+:class:`~perception.tracking.fusion.FusionConfig` fields but ``mode``, which the name sets) and
+``longterm``, laid over the preset (:data:`PRESETS`) and decoded by one function for both
+(:mod:`flightsvc.trackers.options`, which also takes the flat keys of before, e.g. ``interp``).
+Every error names the option, the value and what is allowed (``fusion: box.authority=-1 is out
+of range [0, 1]``). :func:`effective_tracker_options` gives all settings a spec runs with, nested
+(``flightsvc config show``).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import types
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import TYPE_CHECKING, Literal
+
+from flightsvc.trackers.options import (
+    GROUPS,
+    TrackerOptionError,
+    decode_options,
+    flat_spec_items,
+    fusion_settings,
+    longterm_config,
+    longterm_values,
+    merge_options,
+    nest,
+    options_table,
+)
+from perception.tracking import Tracker
+
+if TYPE_CHECKING:
+    from perception.tracking.box_net import BoxNet
+    from perception.tracking.fusion import FusionConfig, TrackerMode
+    from perception.tracking.fusion_net import FusionNet
+    from perception.tracking.longterm import LongTermConfig
+
+__all__ = [
+    "GROUPS",
+    "PRESETS",
+    "SHIPPED_BOX_WEIGHTS",
+    "SHIPPED_WEIGHTS",
+    "TRACKERS",
+    "TrackerOptionError",
+    "TrackerPreset",
+    "TrackerSettings",
+    "effective_tracker_options",
+    "format_tracker_spec",
+    "make_tracker",
+    "merge_options",
+    "parse_tracker_spec",
+    "preset_config",
+    "shipped_box_net",
+    "shipped_net",
+    "tracker_config",
+    "tracker_options",
+    "tracker_settings",
+]
+
+log = logging.getLogger("flightsvc.trackers")
+
+SHIPPED_WEIGHTS = "fusion_v2.npz"
+"""File name of the trained weights inside the ``perception.tracking`` package's ``weights/`` dir."""
+SHIPPED_BOX_WEIGHTS = "boxnet_v1.npz"
+"""File name of the trained box net in the same directory."""
+
+
+@functools.cache
+def _shipped_bytes(name: str, fallback: str) -> bytes | None:
+    ref = resources.files("perception.tracking").joinpath("weights", name)
+    if not ref.is_file():
+        log.warning("trained weights %s not found: %s", name, fallback)
+        return None
+    return ref.read_bytes()
+
+
+def shipped_net() -> FusionNet | None:
+    """A fresh copy of the shipped trained net (eval mode), or ``None`` when no file is shipped."""
+    from perception.tracking.weights import loads_weights
+
+    data = _shipped_bytes(SHIPPED_WEIGHTS, "using the random init")
+    return None if data is None else loads_weights(data).net
+
+
+def shipped_box_net() -> BoxNet | None:
+    """A fresh copy of the shipped box net (eval mode), or ``None`` when no file is shipped."""
+    from perception.tracking.box_net import BoxNet
+    from perception.tracking.weights import loads_weights
+
+    data = _shipped_bytes(SHIPPED_BOX_WEIGHTS, "reporting the DCF's box")
+    return None if data is None else loads_weights(data, BoxNet).net
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerPreset:
+    """One registry entry: an OpenCV tracker (``opencv``), or the fusion tracker in ``mode`` with
+    ``settings`` (``FusionConfig`` fields) laid over the
+    :class:`~perception.tracking.fusion.FusionConfig` defaults, with the shipped trained nets
+    (``trained``) or the seeded random init and no box net."""
+
+    opencv: Literal["csrt", "kcf"] | None = None
+    mode: TrackerMode = "combined"
+    trained: bool = False
+    settings: Mapping[str, object] = field(default_factory=lambda: types.MappingProxyType({}))
+
+
+def _fusion_preset(mode: TrackerMode, *, trained: bool, **settings: object) -> TrackerPreset:
+    return TrackerPreset(mode=mode, trained=trained, settings=types.MappingProxyType(settings))
+
+
+PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
+    "csrt": TrackerPreset(opencv="csrt"),
+    "kcf": TrackerPreset(opencv="kcf"),
+    "fusion": _fusion_preset("combined", trained=True, fusion="responses"),
+    "fusion-star": _fusion_preset("combined*", trained=True),
+    "frames": _fusion_preset("frames", trained=True),
+    "events": _fusion_preset("events", trained=True),
+    "fusion-random": _fusion_preset("combined", trained=False, fusion="responses"),
+    "fusion-star-random": _fusion_preset("combined*", trained=False),
+    "frames-random": _fusion_preset("frames", trained=False),
+    "events-random": _fusion_preset("events", trained=False),
+})
+"""The tracker names of ``--tracker`` / ``[tracker] name``."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerSettings:
+    """What a fusion tracker runs with: its ``FusionConfig`` and the long-term layer's settings
+    (``None``: the layer off)."""
+
+    fusion: FusionConfig
+    longterm: LongTermConfig | None
+
+
+def _preset(name: str) -> TrackerPreset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise TrackerOptionError(f"unknown tracker {name!r}; known: {', '.join(sorted(PRESETS))}") from None
+
+
+def _no_options(name: str, options: Mapping[str, object]) -> None:
+    if options:
+        given = ",".join(f"{k}={v}" for k, v in flat_spec_items(options))
+        raise TrackerOptionError(f"tracker {name!r} takes no options (got {given!r})", next(iter(options)))
+
+
+def tracker_settings(name: str, options: Mapping[str, object] | None = None, *,
+                     strings: bool = False) -> TrackerSettings:
+    """The settings of fusion tracker ``name``: its preset with ``options`` (nested, dotted or
+    flat keys: :mod:`flightsvc.trackers.options`) laid over it, decoded and validated in one step.
+    The one decoder of both the ``--tracker NAME:key=value`` strings (``strings=True``: ``"0.02"``,
+    ``"96"``, ``"false"`` are converted to the option's type) and the TOML ``[tracker.options]``
+    tables (typed values, strict: no bool for a number, no float for an integer). Raises
+    :class:`TrackerOptionError` naming the option, the value and what is allowed."""
+    from perception.tracking.fusion import FusionConfig
+
+    preset = _preset(name)
+    if preset.opencv is not None:
+        raise TrackerOptionError(f"tracker {name!r} is an OpenCV tracker and has no fusion settings")
+    values = decode_options(name, options or {}, strings=strings)
+    config = FusionConfig(**{**preset.settings, **fusion_settings(values), "mode": preset.mode})  # type: ignore[arg-type]
+    return TrackerSettings(config, longterm_config(name, values))
+
+
+def tracker_config(name: str, options: Mapping[str, object] | None = None, *,
+                   strings: bool = False) -> FusionConfig:
+    """The :class:`~perception.tracking.fusion.FusionConfig` of :func:`tracker_settings`."""
+    return tracker_settings(name, options, strings=strings).fusion
+
+
+def tracker_options(name: str, options: Mapping[str, object], *,
+                    strings: bool = False) -> dict[str, dict[str, object]]:
+    """``options`` of tracker ``name`` validated (:func:`tracker_settings`) and in their one form:
+    nested by group, typed (``{"interp": "0.02"}`` → ``{"dcf": {"interp": 0.02}}``). OpenCV
+    trackers take none."""
+    if not options:
+        _preset(name)
+        return {}
+    if _preset(name).opencv is not None:
+        _no_options(name, options)
+    tracker_settings(name, options, strings=strings)  # the rules across options
+    return nest({key: value for key, (_, value) in decode_options(name, options, strings=strings).items()})
+
+
+def parse_tracker_spec(spec: str) -> tuple[str, dict[str, dict[str, object]]]:
+    """``NAME`` or ``NAME:key=value,key=value`` (fusion trackers only; keys ``group.name`` or the
+    flat keys of before, e.g. ``fusion:dcf.interp=0.02,box.refine=false,longterm.enabled=false``)
+    → ``(name, nested typed options)``.
+
+    Raises :class:`TrackerOptionError` (a ValueError) naming the unknown tracker or option, or the
+    option with its bad value and the allowed range, so a typo never runs a default."""
+    name, _, rest = spec.partition(":")
+    preset = _preset(name)
+    if not rest:
+        return name, {}
+    if preset.opencv is not None:
+        raise TrackerOptionError(f"tracker {name!r} takes no options (got {rest!r})")
+    raw: dict[str, object] = {}
+    for item in rest.split(","):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise TrackerOptionError(f"bad tracker option {item!r} in {spec!r}: expected key=value")
+        if key in raw:
+            raise TrackerOptionError(f"{name}: option {key!r} given twice in {spec!r}", key)
+        raw[key] = value.strip()
+    return name, tracker_options(name, raw, strings=True)
+
+
+def _spec_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    text = repr(value) if isinstance(value, float) else str(value)
+    if any(c in text for c in ",=:") or text != text.strip():
+        raise TrackerOptionError(f"tracker option value {value!r} cannot be written in a spec")
+    return text
+
+
+def format_tracker_spec(name: str, options: Mapping[str, object] | None = None) -> str:
+    """The spec string of ``name`` with ``options`` (nested options as dotted keys: the inverse
+    of :func:`parse_tracker_spec`)."""
+    if not options:
+        return name
+    return name + ":" + ",".join(f"{k}={_spec_value(v)}" for k, v in flat_spec_items(options))
+
+
+def _given(spec: str, options: Mapping[str, object] | None) -> tuple[str, dict[str, object]]:
+    """The name of ``spec`` and its options with ``options`` laid over them (nested, typed)."""
+    name, given = parse_tracker_spec(spec)
+    return name, merge_options(given, tracker_options(name, options or {}))
+
+
+def effective_tracker_options(spec: str, options: Mapping[str, object] | None = None,
+                              ) -> dict[str, dict[str, object]]:
+    """Every option the tracker of ``spec`` (plus ``options``) runs with, nested by group
+    (:data:`GROUPS`): the preset, the spec's options and ``options`` over the ``FusionConfig`` and
+    ``LongTermConfig`` defaults. ``{}`` for the OpenCV trackers (they take none). Valid options
+    again (:func:`tracker_settings` of them is the same)."""
+    name, given = _given(spec, options)
+    if PRESETS[name].opencv is not None:
+        return {}
+    settings = tracker_settings(name, given)
+    table = options_table()
+    out = {group: {name_: getattr(settings.fusion, opt.field) for name_, opt in table[group].items()
+                   if opt.field is not None}
+           for group in GROUPS if group != "longterm"}
+    out["longterm"] = longterm_values(settings.longterm)
+    return out
+
+
+def preset_config(name: str) -> FusionConfig:
+    """The ``FusionConfig`` a fusion tracker ``name`` runs with when given no options."""
+    return tracker_config(name)
+
+
+def make_tracker(spec: str, options: Mapping[str, object] | None = None) -> Tracker:
+    """A fresh tracker from a name or ``NAME:key=value,...`` spec (:func:`parse_tracker_spec`),
+    with ``options`` (typed values, e.g. a TOML table) laid over the spec's; bad specs raise
+    :class:`TrackerOptionError` (a ValueError). A fusion tracker comes inside the long-term layer
+    unless ``longterm.enabled`` is false."""
+    name, given = _given(spec, options)
+    preset = PRESETS[name]
+    if preset.opencv is not None:
+        from perception.tracking.opencv import OpenCVTracker
+
+        return OpenCVTracker(preset.opencv)
+    from perception.tracking.fusion import FusionTracker
+
+    settings = tracker_settings(name, given)
+    config = settings.fusion
+    if not preset.trained:
+        local = FusionTracker(config)
+    else:
+        box_net = shipped_box_net() if config.box_refine else None  # the tracker drops it in events mode
+        local = FusionTracker(config, net=shipped_net(), box_net=box_net)
+    if settings.longterm is None:
+        return local
+    from perception.tracking.longterm import LongTermTracker
+
+    return LongTermTracker(local, settings.longterm)
+
+
+TRACKERS: Mapping[str, Callable[..., Tracker]] = types.MappingProxyType({
+    name: functools.partial(lambda n, **options: make_tracker(n, options), name) for name in PRESETS})
+"""Name → constructor taking the options as keywords (``TRACKERS["fusion"](dcf={"interp": 0.02})``,
+or a flat key: ``interp=0.02``)."""
+
+
+# The long-term layer's learned verifier (``flightsvc train verifier``); self-contained on purpose.
+if TYPE_CHECKING:
+    from perception.tracking.longterm.verifier_net import VerifierNet
+
+SHIPPED_VERIFIER_WEIGHTS = "verifier_v1.npz"
+"""File name of the trained verifier net (:mod:`perception.tracking.longterm.verifier_net`) in the
+same ``weights/`` directory."""
+
+
+def shipped_verifier() -> VerifierNet | None:
+    """A fresh copy of the shipped verifier net (eval mode; wrap it in a ``NetVerifier``), or ``None``
+    when no file is shipped (the layer keeps its NCC verifier)."""
+    from perception.tracking.longterm.verifier_net import loads_verifier
+
+    data = _shipped_bytes(SHIPPED_VERIFIER_WEIGHTS, "the long-term layer keeps the NCC verifier")
+    return None if data is None else loads_verifier(data).net

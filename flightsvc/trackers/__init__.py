@@ -9,10 +9,12 @@ present but corrupt file is an error. ``fusion``, ``fusion-star`` and ``frames``
 reported box (size, aspect and centre) with the shipped box net (``weights/boxnet_v1.npz``,
 :mod:`perception.tracking.box_net`; without it they report the DCF's box, with a warning;
 ``box.refine=false`` turns it off). The ``*-random`` entries are the same feature net with its
-seeded random init and no box net, kept for the trained-vs-random comparison. Every fusion
-entry runs inside the long-term layer (:class:`~perception.tracking.longterm.LongTermTracker`:
-LOST with no box while the target is gone, REDETECTED when found again) unless
-``longterm.enabled=false``; ``csrt`` and ``kcf`` are OpenCV's trackers alone (named baselines).
+seeded random init and no box net, kept for the trained-vs-random comparison. With
+``longterm.enabled=true`` a fusion entry runs inside the long-term layer
+(:class:`~perception.tracking.longterm.LongTermTracker`: LOST with no box while the target is
+gone, REDETECTED when found again); off by default until it stops costing accuracy where nothing
+is lost (:data:`~flightsvc.trackers.options.LONGTERM_BY_DEFAULT`). ``csrt`` and ``kcf`` are
+OpenCV's trackers alone (named baselines).
 
 Options (``--tracker NAME:group.key=value,...`` or the config's ``[tracker.options.GROUP]``
 tables) are nested by group, ``dcf``, ``net``, ``fusion``, ``box`` (the
@@ -277,7 +279,7 @@ def make_tracker(spec: str, options: Mapping[str, object] | None = None) -> Trac
     """A fresh tracker from a name or ``NAME:key=value,...`` spec (:func:`parse_tracker_spec`),
     with ``options`` (typed values, e.g. a TOML table) laid over the spec's; bad specs raise
     :class:`TrackerOptionError` (a ValueError). A fusion tracker comes inside the long-term layer
-    unless ``longterm.enabled`` is false."""
+    when ``longterm.enabled`` is true."""
     name, given = _given(spec, options)
     preset = PRESETS[name]
     if preset.opencv is not None:

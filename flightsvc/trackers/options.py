@@ -7,12 +7,13 @@ The groups (:data:`GROUPS`) and what they set:
   beside the fields; a field's name in its group drops the group's prefix: ``box_refine`` →
   ``box.refine``). Types, ranges and choices are the fields' own.
 * ``longterm``: the long-term layer (:class:`~perception.tracking.longterm.LongTermTracker`):
-  ``enabled`` (on for the fusion trackers unless set false) and the
+  ``enabled`` (off unless set true, :data:`LONGTERM_BY_DEFAULT`) and the
   :class:`~perception.tracking.longterm.LongTermConfig` settings worth changing
   (:data:`LONGTERM_OPTIONS`), with their ranges declared here.
 
 Defaults are never restated: the fusion groups' come from ``FusionConfig`` (under the tracker's
-preset), the ``longterm`` group's from ``LongTermConfig()`` (``enabled`` excepted: the layer is on).
+preset), the ``longterm`` group's from ``LongTermConfig()`` (``enabled`` excepted:
+:data:`LONGTERM_BY_DEFAULT`).
 
 Spellings, all decoded by :func:`decode_options` into one ``group.name → value`` map:
 
@@ -271,14 +272,20 @@ def fusion_settings(values: Mapping[str, tuple[str, object]]) -> dict[str, objec
     return out
 
 
+LONGTERM_BY_DEFAULT = False
+"""Whether the fusion trackers run inside the long-term layer when ``longterm.enabled`` is not
+given. Off: with the classical NCC verifier the layer declared visible low-contrast targets lost
+and cut hdr-dev success AUC from 0.517 to 0.303 (session 8; docs/NOTES.md), against the long-term
+issue's rule that nothing may get worse where nothing is lost. ``longterm.enabled=true`` turns it
+on (the ``longterm-dev``/``-check`` suites, the service's LOST/REDETECTED handling)."""
+
+
 def longterm_config(tracker: str, values: Mapping[str, tuple[str, object]]) -> LongTermConfig | None:
     """The layer's settings from the ``longterm`` options in ``values`` over ``LongTermConfig()``;
-    ``None`` when ``longterm.enabled`` is false."""
+    ``None`` unless ``longterm.enabled`` is true (:data:`LONGTERM_BY_DEFAULT` when not given)."""
     from perception.tracking.longterm import LongTermConfig
 
     table = options_table()["longterm"]
-    if values.get("longterm.enabled", ("", True))[1] is False:
-        return None
     changes: dict[tuple[str, ...], object] = {}
     given: list[str] = []
     for key, (spelled, value) in values.items():
@@ -291,7 +298,8 @@ def longterm_config(tracker: str, values: Mapping[str, tuple[str, object]]) -> L
     except ValueError as exc:  # a rule across options, e.g. coast_frames below switcher.patience
         at = given[-1] if given else None
         raise TrackerOptionError(f"{tracker}: {_option_names(str(exc))}", at) from None
-    return config
+    # checked even when off, so a bad setting is found before anyone turns the layer on
+    return config if values.get("longterm.enabled", ("", LONGTERM_BY_DEFAULT))[1] is True else None
 
 
 def _option_names(message: str) -> str:

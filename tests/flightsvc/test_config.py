@@ -27,7 +27,7 @@ from flightsvc.service import ComponentConfig
 from flightsvc.trackers import make_tracker, preset_config
 from mav_bridge.gimbal import GimbalConfig, GimbalFlavour
 from perception.tracking.fusion import FusionTracker
-from perception.tracking.longterm import LongTermConfig, LongTermTracker
+from perception.tracking.longterm import LongTermTracker
 
 FULL = """
 [mavlink]
@@ -356,8 +356,8 @@ def test_defaults_are_the_consumers() -> None:
     assert comp.health_interval_s == default.health_interval_s
     assert Config().mqtt.vehicle == MqttClientConfig().vehicle
     tracker = make_tracker(comp.tracker)
-    assert comp.tracker == "fusion" and isinstance(tracker, LongTermTracker)  # the layer is on
-    assert tracker.config == LongTermConfig() and tracker.local.config == preset_config("fusion")  # type: ignore[attr-defined]
+    assert comp.tracker == "fusion" and isinstance(tracker, FusionTracker)  # the layer is off by default
+    assert tracker.config == preset_config("fusion")
 
 
 def test_mqtt_reaches_the_client(tmp_path: Path) -> None:
@@ -400,9 +400,9 @@ def test_dump_shows_the_effective_tracker_options() -> None:
     for table in ("dcf", "net", "fusion", "box", "longterm"):
         assert f"[tracker.options.{table}]" in commented
     assert "interp = 0.02" in commented and 'fusion = "features"' in commented and "crop_px = 64" in commented
-    assert "refine = true" in commented and "enabled = true" in commented and "patience = 5" in commented
+    assert "refine = true" in commented and "enabled = false" in commented and "patience = 5" in commented
     # the commented block is a valid config, the effective one
     uncommented = parse_config("[tracker]\nname = 'frames'\n" + effective)
-    assert make_tracker(uncommented.tracker.spec).local.config == make_tracker(cfg.tracker.spec).local.config  # type: ignore[attr-defined]
+    assert make_tracker(uncommented.tracker.spec).config == make_tracker(cfg.tracker.spec).config  # type: ignore[attr-defined]
     assert parse_config(shown) == cfg
     assert "# tracker 'csrt' takes no options" in dump_toml(apply_overrides(cfg, {"tracker.name": "csrt"}))

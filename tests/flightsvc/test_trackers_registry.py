@@ -60,25 +60,28 @@ TODAY_OPENCV = {"csrt": "opencv-csrt", "kcf": "opencv-kcf"}
 
 
 def _local(tracker: Tracker) -> FusionTracker:
-    """The fusion tracker inside the long-term layer."""
-    assert isinstance(tracker, LongTermTracker) and isinstance(tracker.local, FusionTracker)
-    return tracker.local
+    """The fusion tracker, inside the long-term layer or bare."""
+    local = tracker.local if isinstance(tracker, LongTermTracker) else tracker
+    assert isinstance(local, FusionTracker)
+    return local
 
 
 def test_presets_are_todays_trackers() -> None:
-    """The same trackers with the same settings, now inside the long-term layer (off: bare)."""
+    """The same trackers with the same settings, bare by default (``LONGTERM_BY_DEFAULT``) and
+    inside the long-term layer with ``longterm.enabled=true``."""
     assert set(PRESETS) == set(TODAY_PRESETS) | set(TODAY_OPENCV) == set(TRACKERS)
     for name, (expected, has_box_net) in TODAY_PRESETS.items():
         assert dataclasses.asdict(preset_config(name)) == expected, name
         assert preset_config(name) == FusionConfig(**expected)  # type: ignore[arg-type]
-        tracker = make_tracker(name)
+        tracker = make_tracker(name + ":longterm.enabled=true")
+        assert isinstance(tracker, LongTermTracker)
         local = _local(tracker)
         assert local.config == preset_config(name) and tracker.config == LongTermConfig()
         assert (local.box_net is not None) == has_box_net, name
         assert tracker.name == local.name + "+lt"
-        bare = make_tracker(name + ":longterm.enabled=false")
-        assert isinstance(bare, FusionTracker) and bare.config == preset_config(name)
-        assert (bare.box_net is not None) == has_box_net, name
+        for bare in (make_tracker(name), make_tracker(name + ":longterm.enabled=false")):
+            assert isinstance(bare, FusionTracker) and bare.config == preset_config(name)
+            assert (bare.box_net is not None) == has_box_net, name
     for name, label in TODAY_OPENCV.items():
         tracker = make_tracker(name)
         assert isinstance(tracker, OpenCVTracker) and tracker.name == label  # baselines stay bare
@@ -143,12 +146,14 @@ def test_boolean_options_are_booleans() -> None:
 
 def test_cli_strings_and_toml_values_go_through_one_decoder() -> None:
     typed = tracker_settings("frames", {"dcf": {"interp": 0.02, "crop_px": 96, "scale_schedule": "full"},
-                                        "box": {"refine": False}, "longterm": {"patience": 7}})
+                                        "box": {"refine": False},
+                                        "longterm": {"enabled": True, "patience": 7}})
     from_strings = tracker_settings("frames", {"dcf.interp": "0.02", "dcf.crop_px": "96",
                                                "dcf.scale_schedule": "full", "box.refine": "false",
-                                               "longterm.patience": "7"}, strings=True)
+                                               "longterm.enabled": "true", "longterm.patience": "7"},
+                                    strings=True)
     spec = make_tracker("frames-random:dcf.interp=0.02,dcf.crop_px=96,dcf.scale_schedule=full,"
-                        "box.refine=false,longterm.patience=7")
+                        "box.refine=false,longterm.enabled=true,longterm.patience=7")
     assert isinstance(spec, LongTermTracker)
     assert typed == from_strings
     assert typed.fusion == _local(spec).config and typed.longterm == spec.config
@@ -160,12 +165,13 @@ def test_cli_strings_and_toml_values_go_through_one_decoder() -> None:
     # options given to make_tracker (a TOML table) go over the spec's, per option
     tracker = make_tracker("fusion-random:dcf.interp=0.02,dcf.crop_px=96",
                            {"dcf": {"interp": 0.03, "min_psr": 3}})
-    c = _local(tracker).config
+    assert isinstance(tracker, FusionTracker)
+    c = tracker.config
     assert (c.interp, c.min_psr, c.crop_px) == (0.03, 3.0, 96)
 
 
 def test_longterm_options_reach_the_layer() -> None:
-    tracker = make_tracker("fusion-random:longterm.patience=7,longterm.coast_frames=2,"
+    tracker = make_tracker("fusion-random:longterm.enabled=true,longterm.patience=7,longterm.coast_frames=2,"
                            "longterm.accept_similarity=0.7,longterm.redetect_interval=3,longterm.cme=false,"
                            "longterm.reposition=false,longterm.reposition_px=4,longterm.veto_local=false,"
                            "longterm.use_events=false")
@@ -179,7 +185,7 @@ def test_longterm_options_reach_the_layer() -> None:
     # the defaults are LongTermConfig's, not restated
     effective = effective_tracker_options("fusion")["longterm"]
     d = LongTermConfig()
-    assert effective == {"enabled": True, "cme": d.cme, "reposition": d.reposition,
+    assert effective == {"enabled": False, "cme": d.cme, "reposition": d.reposition,
                          "reposition_px": d.reposition_px, "veto_local": d.veto_local,
                          "patience": d.switcher.patience, "coast_frames": d.coast_frames,
                          "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
@@ -269,7 +275,8 @@ def test_effective_options_are_nested_and_valid_again() -> None:
     by_field = {f: flat[f"{g}.{f.removeprefix(g + '_')}"]
                 for g, fields in OPTION_GROUPS.items() for f in fields}
     assert by_field == {**expected, "interp": 0.02}
-    assert opts["longterm"]["enabled"] is True
+    assert opts["longterm"]["enabled"] is False  # LONGTERM_BY_DEFAULT
+    assert effective_tracker_options("frames:longterm.enabled=true")["longterm"]["enabled"] is True
     assert effective_tracker_options("frames", {"crop_px": 96})["dcf"]["crop_px"] == 96
     assert effective_tracker_options("frames")["fusion"]["fusion"] == "features"
     assert effective_tracker_options("frames:longterm.enabled=false")["longterm"]["enabled"] is False
@@ -309,11 +316,11 @@ def _sim_observations(n_frames: int = 16) -> tuple[list[Observation], BoxPx]:
 
 
 def test_the_layer_keeps_the_shipped_trackers_boxes_on_a_visible_target() -> None:
-    """``fusion`` with the layer (the default) gives the boxes of ``fusion`` without it, bit for
+    """``fusion`` with the layer gives the boxes of ``fusion`` without it, bit for
     bit, on a short sim sequence where the target stays visible; the wrapper forwards the fusion
     tracker's ``voxelise`` phase (the service reads it) and restarts from scratch on initialize."""
     obs, box = _sim_observations()
-    wrapped, bare = make_tracker("fusion"), make_tracker("fusion:longterm.enabled=false")
+    wrapped, bare = make_tracker("fusion:longterm.enabled=true"), make_tracker("fusion")
     assert isinstance(wrapped, LongTermTracker) and isinstance(wrapped, PhaseTimed)
     runs = {}
     for name, tracker in (("wrapped", wrapped), ("bare", bare)):

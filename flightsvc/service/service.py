@@ -25,10 +25,10 @@ from flightsvc.service.perceive import Enhancer, Perceiver
 from flightsvc.service.publish import DropWatch, Vitals, collect_stats, health, mqtt_commands
 from flightsvc.service.recorder import FrameItem, RecorderThread, open_recorder
 from flightsvc.service.records import FrameRecord, FrameSink
-from flightsvc.service.video import VideoThread
+from flightsvc.service.video_outputs import VideoOutputs
 from flightsvc.stats import MetricsEndpoint, ServiceStats, serve_prometheus
 from flightsvc.trackers import make_tracker
-from flightsvc.video import PREVIEW_PATH, SERVE_STREAM_ID, PreviewApp, PreviewFeed, RtpH264Sender, VideoMode
+from flightsvc.video import PREVIEW_PATH, VideoMode
 from mav_bridge import (
     CameraComponent,
     Codec,
@@ -109,8 +109,7 @@ class FlightService(Lifecycle):
         self._mqtt_last: MqttPublisher | None = None  # kept after the run for its stats
         self._record_dir, self._record_info = record_dir, dict(record_info or {})
         self._recorder: RecorderThread | None = None
-        self._video: VideoThread | None = None
-        self._preview: PreviewFeed | None = None
+        self._screens = VideoOutputs(config.video)
         self._metrics_endpoint = metrics
         self._metrics_port: int | None = None
         signing = (SigningConfig(config.signing_key, initial_timestamp=signing_timestamp(time.time()))
@@ -186,7 +185,7 @@ class FlightService(Lifecycle):
             link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
             gimbal=act.gimbal if act is not None else None,
             autopilot_seen=act is not None and act.component.autopilot is not None,
-            tracker_errors=self.perceiver.failures, video=self._video)
+            tracker_errors=self.perceiver.failures, video=self._screens.video)
 
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""
@@ -201,7 +200,8 @@ class FlightService(Lifecycle):
                 raise ConfigError("video.preview", "the preview is served beside /metrics: give a "
                                                    "metrics endpoint")
             if ep is not None:  # first: a port that cannot be bound fails the start at once
-                apps = {PREVIEW_PATH: self._preview_app()} if self.config.video.preview else {}
+                apps = ({PREVIEW_PATH: self._screens.preview_app(self._preview_command)}
+                        if self.config.video.preview else {})
                 try:
                     server = await stack.enter_async_context(
                         serve_prometheus(self.stats, ep.host, ep.port, apps=apps))
@@ -210,8 +210,8 @@ class FlightService(Lifecycle):
                                                         f"{exc.strerror or exc}") from None
                 self._metrics_port = server.port
                 stack.callback(setattr, self, "_metrics_port", None)
-                if self._preview is not None:
-                    stack.callback(self._preview.close)
+                if self._screens.preview is not None:
+                    stack.callback(self._screens.preview.close)
                     where = MetricsEndpoint(server.host, server.port)
                     log.info("preview on http://%s%s/", where, PREVIEW_PATH)
             self.perceiver.start()
@@ -240,8 +240,7 @@ class FlightService(Lifecycle):
                     on_frame_written=lambda ms: self.stats.observe("record_write", ms))
                 stack.callback(self._recorder.close)
             if self.config.video.mode is VideoMode.SERVE:
-                self._video = self._start_video(model.fps)
-                stack.callback(self._video.close)
+                stack.callback(self._screens.start_video(self.act, model.fps).close)
             stack.callback(lambda: self.act.release(self._clock()))
             log.info("%s camera %dx%d (hfov %.1f deg, %g fps)%s", self.source.name, model.width_px,
                      model.height_px, math.degrees(model.intrinsics.hfov_rad), model.fps,
@@ -253,39 +252,12 @@ class FlightService(Lifecycle):
             finally:
                 self._ready = False
 
-    def _preview_app(self) -> PreviewApp:
-        """The browser preview's feed and app; its commands cross into the loop here, once."""
-        loop = asyncio.get_running_loop()
-        self._preview = PreviewFeed()
-
-        def on_command(box_norm: BoxNorm | None) -> None:  # an HTTP thread
-            loop.call_soon_threadsafe(self._preview_command, box_norm)
-
-        return PreviewApp(self._preview, on_command)
-
     def _preview_command(self, box_norm: BoxNorm | None) -> None:
         if self._act is None:  # before the first frame: nothing to track on yet
             return
         k = self.intrinsics
         self._command(norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None,
                       now_us=self._clock())
-
-    def _start_video(self, camera_fps: float) -> VideoThread:
-        """The served stream's encoder thread (``[video] mode = "serve"``), started."""
-        stream = self.act.video_stream
-        assert stream is not None and stream.placement is not None  # serve always advertises one
-        cfg = self.config.video
-        fps = min(cfg.fps or camera_fps, camera_fps)
-        sender = RtpH264Sender(cfg.host, cfg.port, stream.width_px, stream.height_px, fps,
-                               bitrate_bps=cfg.serve_bitrate_bps, gop_s=cfg.gop_s)
-        video = VideoThread(cfg, stream.placement, fps, sender, camera_fps=camera_fps)
-        try:
-            video.start()
-        except OSError as exc:
-            raise ConfigError("video.host", f"cannot send video to udp://{cfg.host}:{cfg.port}: "
-                                            f"{exc.strerror or exc}") from None
-        self.act.component.set_video_running(SERVE_STREAM_ID, True)
-        return video
 
     async def _serve(self, stream: AsyncGenerator[Observation, None], first: Observation) -> None:
         link = self._link
@@ -349,10 +321,7 @@ class FlightService(Lifecycle):
             fix = self._act_on(result, now, state_us, t0, origin_ns)
             if self._link is not None:
                 self.act.send_due(now)
-        if self._video is not None:  # after the status went out: a reference into a slot, no wait
-            self._video.offer(obs.frame, result)
-        if self._preview is not None:
-            self._preview.offer(obs.frame, result)
+        self._screens.offer(obs.frame, result)
         g = self.act.geo_state.gimbal()
         pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
         record = FrameRecord(

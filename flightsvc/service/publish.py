@@ -158,3 +158,23 @@ async def mqtt_commands(pub: MqttPublisher) -> AsyncIterator[BoxNorm | None]:
         elif isinstance(cmd, StopCommand):
             log.info("stop tracking (MQTT)")
             yield None
+
+
+class ErrorTally:
+    """Failures at a per-item boundary (one bad frame must not stop the service): counted, the
+    traceback logged once per kind of error, repeats at DEBUG (the count is in health)."""
+
+    def __init__(self, logger: logging.Logger) -> None:
+        self.count = 0
+        self._log = logger
+        self._kinds: set[str] = set()
+
+    def record(self, exc: Exception, what: str) -> None:
+        """One failure of ``what`` (e.g. ``"processing the frame at 5000 us"``)."""
+        self.count += 1
+        kind = f"{type(exc).__name__}: {exc}"[:200]
+        if kind not in self._kinds:
+            self._kinds.add(kind)
+            self._log.error("%s failed", what, exc_info=exc)
+        else:
+            self._log.debug("%s failed again: %s", what, kind)

@@ -22,11 +22,12 @@ from flightsvc.service.config import ComponentConfig
 from flightsvc.service.lifecycle import Lifecycle
 from flightsvc.service.observe import Intake
 from flightsvc.service.perceive import Enhancer, Perceiver
-from flightsvc.service.publish import DropWatch, Vitals, collect_stats, health, mqtt_commands
+from flightsvc.service.publish import DropWatch, ErrorTally, Vitals, collect_stats, health, mqtt_commands
 from flightsvc.service.recorder import FrameItem, RecorderThread, open_recorder
 from flightsvc.service.records import FrameRecord, FrameSink
 from flightsvc.service.video_outputs import VideoOutputs
-from flightsvc.stats import MetricsEndpoint, ServiceStats, serve_prometheus
+from flightsvc.stats import MetricsEndpoint, PrometheusServer, ServiceStats, serve_prometheus
+from flightsvc.stats.server import WsgiApp
 from flightsvc.trackers import make_tracker
 from flightsvc.video import PREVIEW_PATH, VideoMode
 from mav_bridge import (
@@ -35,6 +36,7 @@ from mav_bridge import (
     GeoFix,
     GeoStatusInput,
     GimbalController,
+    LinkConfig,
     LinkKind,
     MavlinkTransport,
     OperatorRequest,
@@ -69,6 +71,47 @@ class _SourceEnded(Exception):  # noqa: N818 - a signal that ends the TaskGroup,
     """The frame source delivered its last frame."""
 
 
+def _with_link(config: ComponentConfig) -> tuple[ComponentConfig, LinkConfig | None]:
+    """The config and its parsed link. On an outbound link nothing arrives until we send, so we
+    cannot wait for the autopilot's heartbeat to learn its sysid: we announce ourselves as 1."""
+    link_cfg = parse_link_url(config.mavlink_url) if config.mavlink_url is not None else None
+    if config.system_id is None and link_cfg is not None and link_cfg.kind in _OUTBOUND_KINDS:
+        log.warning("no --sysid on outbound link %s: using system id 1", config.mavlink_url)
+        config = dataclasses.replace(config, system_id=DEFAULT_OUTBOUND_SYSID)
+    return config, link_cfg
+
+
+def _codec(config: ComponentConfig) -> Codec:
+    """Our codec: our ids, signing everything with the configured key (if any)."""
+    signing = (SigningConfig(config.signing_key, initial_timestamp=signing_timestamp(time.time()))
+               if config.signing_key is not None else None)
+    return Codec(config.system_id or DEFAULT_OUTBOUND_SYSID, config.component_id, signing=signing)
+
+
+async def _serve_metrics(stack: contextlib.AsyncExitStack, stats: ServiceStats, ep: MetricsEndpoint,
+                         apps: Mapping[str, WsgiApp]) -> PrometheusServer:
+    """The /metrics server (and ``apps`` beside it) on ``ep``, closed with ``stack``; a port that
+    cannot be bound is a ``ConfigError`` on ``metrics.listen``."""
+    try:
+        server: PrometheusServer = await stack.enter_async_context(
+            serve_prometheus(stats, ep.host, ep.port, apps=apps))
+    except OSError as exc:
+        raise ConfigError("metrics.listen", f"cannot serve metrics on {ep}: {exc.strerror or exc}") from None
+    return server
+
+
+def _frame_record(obs: Observation, result: TrackResult | None, act: Actuator, now: int, t0: int,
+                  fix: GeoFix | None) -> FrameRecord:
+    """What the service keeps of a processed frame (:attr:`FlightService.records`)."""
+    g = act.geo_state.gimbal()
+    pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
+    return FrameRecord(
+        t_us=obs.t_us, track_box=result.box.as_tuple() if result is not None and result.box else None,
+        state=result.state if result is not None else TrackState.IDLE,
+        gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw, process_ms=(now - t0) / 1e3,
+        geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None)
+
+
 class FlightService(Lifecycle):
     """The tracking service on one frame source and (optionally) one MAVLink link."""
 
@@ -83,12 +126,7 @@ class FlightService(Lifecycle):
         (:mod:`flightsvc.replay`); ``record_dir`` records the flight (canonical format, with
         ``record_info`` added to ``meta.json`` ``info``); ``metrics`` serves :attr:`stats` on
         ``http://HOST:PORT/metrics`` while it runs (port 0: a free one, see :attr:`metrics_port`)."""
-        link_cfg = parse_link_url(config.mavlink_url) if config.mavlink_url is not None else None
-        if config.system_id is None and link_cfg is not None and link_cfg.kind in _OUTBOUND_KINDS:
-            # On an outbound link nothing arrives until we send, so we cannot wait for the
-            # autopilot's heartbeat to learn its sysid: announce ourselves as system 1.
-            log.warning("no --sysid on outbound link %s: using system id 1", config.mavlink_url)
-            config = dataclasses.replace(config, system_id=DEFAULT_OUTBOUND_SYSID)
+        config, link_cfg = _with_link(config)
         self.config, self.link_config, self.source = config, link_cfg, source
         self.stats = ServiceStats()
         """Latency histograms, counters, gauges and CPU time (:mod:`flightsvc.stats`)."""
@@ -112,10 +150,7 @@ class FlightService(Lifecycle):
         self._screens = VideoOutputs(config.video)
         self._metrics_endpoint = metrics
         self._metrics_port: int | None = None
-        signing = (SigningConfig(config.signing_key, initial_timestamp=signing_timestamp(time.time()))
-                   if config.signing_key is not None else None)
-        self.codec = Codec(config.system_id or DEFAULT_OUTBOUND_SYSID, config.component_id,
-                           signing=signing)
+        self.codec = _codec(config)
         self._act: Actuator | None = None
         self._link: MavlinkTransport | None = None
         self._history: collections.deque[FrameRecord] = collections.deque(maxlen=config.history_frames)
@@ -123,11 +158,15 @@ class FlightService(Lifecycle):
         super().__init__()
         self._ready = False
         self._autopilot_hb_ns: int | None = None
-        self.errors = 0
-        self._error_kinds: set[str] = set()
+        self._frame_errors = ErrorTally(log)
         self.last_health: dict[str, object] | None = None
 
     # ------------------------------------------------------------------ what tests and tools read
+
+    @property
+    def errors(self) -> int:
+        """Frames whose processing failed (counted, logged once per kind)."""
+        return self._frame_errors.count
 
     @property
     def records(self) -> list[FrameRecord]:
@@ -200,14 +239,9 @@ class FlightService(Lifecycle):
                 raise ConfigError("video.preview", "the preview is served beside /metrics: give a "
                                                    "metrics endpoint")
             if ep is not None:  # first: a port that cannot be bound fails the start at once
-                apps = ({PREVIEW_PATH: self._screens.preview_app(self._preview_command)}
+                apps = ({PREVIEW_PATH: self._screens.preview_app(self._command_norm)}
                         if self.config.video.preview else {})
-                try:
-                    server = await stack.enter_async_context(
-                        serve_prometheus(self.stats, ep.host, ep.port, apps=apps))
-                except OSError as exc:
-                    raise ConfigError("metrics.listen", f"cannot serve metrics on {ep}: "
-                                                        f"{exc.strerror or exc}") from None
+                server = await _serve_metrics(stack, self.stats, ep, apps)
                 self._metrics_port = server.port
                 stack.callback(setattr, self, "_metrics_port", None)
                 if self._screens.preview is not None:
@@ -252,8 +286,9 @@ class FlightService(Lifecycle):
             finally:
                 self._ready = False
 
-    def _preview_command(self, box_norm: BoxNorm | None) -> None:
-        if self._act is None:  # before the first frame: nothing to track on yet
+    def _command_norm(self, box_norm: BoxNorm | None) -> None:
+        """A normalised box (MQTT, the preview) or a stop: ignored before the first frame."""
+        if self._act is None:
             return
         k = self.intrinsics
         self._command(norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None,
@@ -303,13 +338,7 @@ class FlightService(Lifecycle):
             try:
                 await self._process(obs, t0, state_us, self.intake.origin_ns)
             except Exception as exc:  # the per-frame boundary: one bad frame must not stop the service
-                self.errors += 1
-                kind = f"{type(exc).__name__}: {exc}"[:200]
-                if kind not in self._error_kinds:  # the traceback once per kind; the count in health
-                    self._error_kinds.add(kind)
-                    log.exception("processing the frame at %d us failed", obs.t_us)
-                else:
-                    log.debug("processing the frame at %d us failed again: %s", obs.t_us, kind)
+                self._frame_errors.record(exc, f"processing the frame at {obs.t_us} us")
             obs = await self.intake.next(stream)
         raise _SourceEnded
 
@@ -322,13 +351,7 @@ class FlightService(Lifecycle):
             if self._link is not None:
                 self.act.send_due(now)
         self._screens.offer(obs.frame, result)
-        g = self.act.geo_state.gimbal()
-        pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
-        record = FrameRecord(
-            t_us=obs.t_us, track_box=result.box.as_tuple() if result is not None and result.box else None,
-            state=result.state if result is not None else TrackState.IDLE,
-            gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw, process_ms=(now - t0) / 1e3,
-            geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None)
+        record = _frame_record(obs, result, self.act, now, t0, fix)
         self._history.append(record)
         if self._mqtt is not None and result is not None:
             with self.stats.timed("mqtt"):
@@ -385,9 +408,7 @@ class FlightService(Lifecycle):
             self._mqtt = self._mqtt_last = pub
             try:
                 async for box_norm in mqtt_commands(pub):
-                    k = self.intrinsics
-                    box = norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None
-                    self._command(box, now_us=self._clock())
+                    self._command_norm(box_norm)
             finally:
                 self._mqtt = None
 

@@ -453,11 +453,16 @@ def _evaluate_spec(spec: SceneSpec, weights: bytes) -> dict[str, npt.NDArray[Any
                                np.random.default_rng([17, spec.seed]))
 
 
-def evaluate_specs(specs: Sequence[SceneSpec], weights: bytes, *, workers: int = 1
-                   ) -> list[dict[str, npt.NDArray[Any]]]:
+def evaluate_specs(specs: Sequence[SceneSpec], weights: bytes, *, workers: int = 1,
+                   progress: Callable[[str], None] | None = None) -> list[dict[str, npt.NDArray[Any]]]:
     """:func:`verification_scores` on each spec with the net in ``weights`` (bytes), in order."""
+    out: list[dict[str, npt.NDArray[Any]]] = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_evaluate_spec, specs, [weights] * len(specs)))
+        for spec, rec in zip(specs, pool.map(_evaluate_spec, specs, [weights] * len(specs)), strict=True):
+            out.append(rec)
+            if progress is not None:
+                progress(f"evaluated {spec.name}: {rec['kinds'].size} clips")
+    return out
 
 
 def heldout_specs(suite: str) -> list[SceneSpec]:
@@ -585,14 +590,14 @@ def train_verifier(config: VerifierTrainConfig, *, command: str = "", heldout: s
     net, facts = fit_verifier(train_bank, val_bank, config, net_config, show_progress=show_progress,
                               progress=progress)
     weights = dumps_verifier(net, {})
-    records = evaluate_specs(val_specs, weights, workers=config.workers)
+    records = evaluate_specs(val_specs, weights, workers=config.workers, progress=progress)
     validation = summarise(records)
     thresholds = {name: row["threshold"] for name, row in validation.items()}
     metrics: dict[str, Any] = {"validation_bank": facts.pop("validation_bank"), "validation": validation,
                                "threshold": thresholds["net"], "thresholds": thresholds}
     if heldout is not None:
         metrics["heldout_suite"] = heldout
-        records = evaluate_specs(heldout_specs(heldout), weights, workers=config.workers)
+        records = evaluate_specs(heldout_specs(heldout), weights, workers=config.workers, progress=progress)
         metrics["heldout"] = summarise(records, thresholds)
     counts_by_kind = np.bincount(train_bank.kinds, minlength=4)
     provenance = {

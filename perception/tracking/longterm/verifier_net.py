@@ -83,6 +83,8 @@ VERIFIER_FORMAT = "flightsvc-verifiernet/1"
 _META, _PREFIX = "__meta__", "param/"
 _STD_FLOOR = 2.0
 """Grey levels added to a clip's standard deviation so a flat clip is not amplified to noise."""
+_BATCH_WINDOWS = 4
+"""From this many windows on, :func:`crop_clip` bins a frame's events once for all of them."""
 FrameEvents = tuple[npt.NDArray[np.uint8], EventPacket | None]
 """One remembered frame: uint8 ``H x W`` gray and its events (``None``: no event camera)."""
 
@@ -240,13 +242,22 @@ def crop_clip(history: Sequence[FrameEvents], boxes: Sequence[BoxPx], config: Ve
     windows = [_window(box, config.context) for box in boxes]
     frames = np.empty((len(boxes), t, s, s), dtype=np.float32)
     voxels = np.zeros((len(boxes), t, b, s, s), dtype=np.float32)
+    # Many windows none of which is shrunk: bin the events of their union once per frame and warp
+    # each (the same values: a region grid equals that window of the full grid); else one by one.
+    together = len(windows) >= _BATCH_WINDOWS and all(max(w[2], w[3]) <= 1.5 * s for w in windows)
     for j, (gray, packet) in enumerate(recent):
         for i, win in enumerate(windows):
             frames[i, pad + j] = _crop_gray(gray, win, s)
-            if packet is not None and len(packet) and win[2] > 0 and win[3] > 0:
-                voxels[i, pad + j] = voxel_patch(packet.events, packet.width, packet.height, [win], s,
-                                                 num_bins=b, t_range=(packet.t0_us,
-                                                                      max(packet.t0_us, packet.t1_us - 1)))[0]
+        if packet is None or not len(packet):
+            continue
+        t_range = (packet.t0_us, max(packet.t0_us, packet.t1_us - 1))
+        if together:
+            voxels[:, pad + j] = voxel_patch(packet.events, packet.width, packet.height, windows, s,
+                                             num_bins=b, t_range=t_range)
+            continue
+        for i, win in enumerate(windows):
+            voxels[i, pad + j] = voxel_patch(packet.events, packet.width, packet.height, [win], s,
+                                             num_bins=b, t_range=t_range)[0]
     frames[:, :pad] = frames[:, pad:pad + 1]
     return frames, voxels
 
@@ -337,12 +348,14 @@ class NetVerifierConfig:
     min_crop_px: float = DEFAULT_MIN_CROP_PX
     """Boxes given to :meth:`NetVerifier.initialize`/``learn`` are grown to this context box, as
     the layer grows the boxes it scores."""
-    init_pos: int = 16
-    init_neg: int = 32
-    init_lookalikes: int = 8
+    init_pos: int = 8
+    init_neg: int = 16
+    init_lookalikes: int = 4
+    """Sample counts at :meth:`NetVerifier.initialize` (twice these scored the same on validation
+    at twice the cost)."""
     finetune_steps: int = 30
-    learn_pos: int = 4
-    learn_neg: int = 8
+    learn_pos: int = 2
+    learn_neg: int = 4
     learn_steps: int = 5
     lr: float = 0.01
     """SGD learning rate of the head fit (chosen on the training seeds' validation sequences: 0.005

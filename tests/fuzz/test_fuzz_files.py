@@ -15,7 +15,7 @@ import pytest
 from flightsvc.errors import FileFormatError, SequenceFormatError
 from flightsvc.io.events import read_events
 from flightsvc.io.sequence import open_sequence
-from flightsvc.lab.fuzz import files
+from flightsvc.lab.fuzz import _file_readers, _file_samples, files
 from flightsvc.lab.fuzz.files import OUTCOMES, READERS, outcome_table, sweep
 from flightsvc.recording import read_commands, read_geolocation, read_tracks
 
@@ -95,7 +95,7 @@ def test_rpg_infinite_polarity(tmp_path: Path) -> None:
 
 @pytest.fixture
 def canonical(tmp_path: Path) -> Path:
-    return files._make_sequence(tmp_path)
+    return _file_samples.make_sequence(tmp_path)
 
 
 @pytest.mark.parametrize(("member", "content"), [
@@ -134,7 +134,7 @@ def test_sequence_meta_fields_of_the_wrong_type(canonical: Path, change: dict[st
 
 @pytest.fixture
 def recording(tmp_path: Path) -> Path:
-    return files._make_recording(tmp_path)
+    return _file_samples.make_recording(tmp_path)
 
 
 def test_recorded_tracks_torn_last_line_is_ignored(recording: Path) -> None:
@@ -177,18 +177,18 @@ def test_replay_telemetry_with_a_foreign_recording_info(recording: Path) -> None
     meta = json.loads((recording / "meta.json").read_text())
     meta["info"]["recording"] = "frames"  # AttributeError in ReplaySource.telemetry before
     (recording / "meta.json").write_text(json.dumps(meta))
-    inputs, telemetry, *_ = files._read_recording(recording)  # type: ignore[misc]
+    inputs, telemetry, *_ = _file_readers._read_recording(recording)  # type: ignore[misc]
     assert len(telemetry) == 3 and inputs is not None
 
 
 def test_dsec_slicer_reads_windows_of_the_generated_file(tmp_path: Path) -> None:
-    path = files._make_h5(tmp_path)
-    assert files._read_slices(path) == 60
+    path = _file_samples.make_h5(tmp_path)
+    assert _file_readers._read_slices(path) == 60
     assert struct.unpack("<8s", path.read_bytes()[:8])[0] == b"\x89HDF\r\n\x1a\n"
 
 
 def test_npz_of_an_unsupported_zip_version(tmp_path: Path) -> None:
-    path = files._make_npz(tmp_path)
+    path = _file_samples.make_npz(tmp_path)
     data = bytearray(path.read_bytes())
     central = data.find(b"PK\x01\x02")
     data[central + 6:central + 8] = struct.pack("<H", 173)  # NotImplementedError in zipfile before
@@ -204,7 +204,7 @@ def test_h5py_runtime_error_on_corrupt_content(tmp_path: Path, monkeypatch: pyte
     exists by name (ran off end of input buffer ...)": the large sweep's 8-bit flip of events.h5)."""
     from flightsvc.io.events import DsecH5Slicer, _dsec
 
-    path = files._make_h5(tmp_path)
+    path = _file_samples.make_h5(tmp_path)
 
     def corrupt(*_args: object) -> None:
         raise RuntimeError("Can't synchronously determine if attribute exists by name")
@@ -216,7 +216,7 @@ def test_h5py_runtime_error_on_corrupt_content(tmp_path: Path, monkeypatch: pyte
 
 
 def test_npz_with_a_member_flagged_encrypted(tmp_path: Path) -> None:
-    path = files._make_npz(tmp_path)
+    path = _file_samples.make_npz(tmp_path)
     data = bytearray(path.read_bytes())
     central = data.find(b"PK\x01\x02")
     data[central + 8] |= 0x01  # general purpose flag: encrypted (RuntimeError in zipfile before)

@@ -112,16 +112,16 @@ def test_byte_reader_never_runs_out() -> None:
 
 
 def test_a_broken_invariant_is_reported() -> None:
-    from flightsvc.lab.fuzz import mavlink
+    from flightsvc.lab.fuzz._mav_checks import check_accounting
 
     codec = Codec(1, 100)
     frame = build_frame(0, bytes(9), src=(1, 1))
     (msg,) = codec.feed(frame + b"\x00junk")
-    mavlink._check_accounting(codec, len(frame) + 5, [msg], datagram=False)
+    check_accounting(codec, len(frame) + 5, [msg], datagram=False)
     with pytest.raises(InvariantViolation, match="decoded 1 != 0"):
-        mavlink._check_accounting(codec, len(frame) + 5, [], datagram=False)
+        check_accounting(codec, len(frame) + 5, [], datagram=False)
     with pytest.raises(InvariantViolation, match="bytes_in"):
-        mavlink._check_accounting(codec, len(frame), [msg], datagram=False)
+        check_accounting(codec, len(frame), [msg], datagram=False)
 
 
 def test_parse_libfuzzer_output() -> None:

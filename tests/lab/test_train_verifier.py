@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+import flightsvc.lab._verifier_eval as ve
 import flightsvc.lab.train_verifier as tv
 from flightsvc.cli import main
 from flightsvc.lab.train_verifier import (
@@ -144,10 +145,10 @@ def test_protocol_and_summary() -> None:
 
 
 def test_auc_and_threshold() -> None:
-    assert tv._auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 1.0
-    assert tv._auc(np.array([1.0]), np.array([1.0])) == 0.5
-    assert tv._auc(np.array([0.0, 1.0]), np.array([0.5])) == 0.5
-    t = tv._best_threshold(np.array([0.6, 0.9]), np.array([0.1, 0.4]))
+    assert ve._auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 1.0
+    assert ve._auc(np.array([1.0]), np.array([1.0])) == 0.5
+    assert ve._auc(np.array([0.0, 1.0]), np.array([0.5])) == 0.5
+    t = ve._best_threshold(np.array([0.6, 0.9]), np.array([0.1, 0.4]))
     assert 0.4 < t <= 0.6
 
 

@@ -42,18 +42,16 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
 * A retransmission (same sender, command and params, higher ``confirmation``, within
   ``duplicate_window_us``) is ACKed again with the first result and not re-executed.
 
-The application-facing data types, the command checks and the builders of the messages we send live
-in private modules beside this one (``_camera_types``, ``_camera_commands``, ``_camera_status``);
-import them from here.
+The configuration and counters, the application-facing data types, the command checks, the builders
+of the messages we send, the 275/276 streams and the video streams live in private modules beside this
+one (``_camera_config``, ``_camera_types``, ``_camera_commands``, ``_camera_status``,
+``_camera_streams``, ``_camera_video``); import the public names from here.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
-import math
-from dataclasses import dataclass, field
-from typing import Final
 
 from mav_bridge._camera_commands import (
     IDEMPOTENT,
@@ -67,15 +65,9 @@ from mav_bridge._camera_commands import (
     track_point,
     track_rectangle,
 )
-from mav_bridge._camera_status import (
-    Stream,
-    advance,
-    camera_information_of,
-    geo_status,
-    image_status,
-    video_information_of,
-    video_status_of,
-)
+from mav_bridge._camera_config import CameraConfig, CameraStats
+from mav_bridge._camera_status import advance, camera_information_of, geo_status, image_status
+from mav_bridge._camera_streams import StatusStreams
 from mav_bridge._camera_types import (
     GeoStatusInput,
     OperatorRequest,
@@ -85,8 +77,8 @@ from mav_bridge._camera_types import (
     TrackState,
     TrackStatusInput,
 )
+from mav_bridge._camera_video import VideoStreams
 from mav_bridge.messages import (
-    CameraCapFlags,
     CommandIn,
     HeartbeatIn,
     MavCmd,
@@ -98,7 +90,6 @@ from mav_bridge.messages import (
     command_ack,
     heartbeat,
 )
-from mav_bridge.video import Placement, VideoStream
 
 __all__ = [
     "CameraComponent",
@@ -115,117 +106,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_STREAMABLE: Final = (MsgId.CAMERA_TRACKING_IMAGE_STATUS, MsgId.CAMERA_TRACKING_GEO_STATUS)
-
-
-# ------------------------------------------------------------------------------------------------
-# configuration and counters
-
-
-@dataclass(frozen=True, slots=True)
-class CameraConfig:
-    """Everything configurable about the camera component, with all defaults in one place."""
-
-    component_id: int = 100                 # MAV_COMP_ID_CAMERA .. CAMERA6 (100..105)
-    system_id: int | None = None            # None: learn from the autopilot's heartbeat
-    vendor_name: str = "flightsvc"
-    model_name: str = "event-frame tracker"
-    firmware_version: int = 0
-    resolution_h_px: int = 640
-    resolution_v_px: int = 480
-    focal_length_mm: float = math.nan
-    sensor_size_h_mm: float = math.nan
-    sensor_size_v_mm: float = math.nan
-    gimbal_device_id: int = 0               # compid of our gimbal device, 1..6 non-MAVLink, 0 none
-    advertise_geo_status: bool = True       # HAS_TRACKING_GEO_STATUS; 276 is only sent once update_geo() fed
-    heartbeat_interval_us: int = 1_000_000
-    default_stream_interval_us: int = 500_000   # SET_MESSAGE_INTERVAL p2 = 0 (QGC itself asks 500 ms)
-    min_stream_interval_us: int = 10_000        # fastest accepted stream: 100 Hz
-    max_stream_interval_us: int = 60_000_000    # slowest accepted stream: one a minute
-    stream_on_track: bool = False           # start 275 at the default rate on TRACK_* if nobody asked
-    duplicate_window_us: int = 3_000_000
-    allowed_system_ids: frozenset[int] | None = None  # None: accept commands from any sysid
-    min_target_px: float = 2.0
-    """TRACK_RECTANGLE / TRACK_POINT whose target, inside the image, is narrower or lower than this
-    are DENIED (a tracker cannot start on them)."""
-    default_point_radius: float = 0.05
-    """TRACK_POINT without a radius (NaN): a target this fraction of the image width across each way."""
-    refusal_log_burst: int = 5
-    refusal_log_interval_us: int = 10_000_000
-    """Refused commands are logged one line each for the first ``refusal_log_burst`` in an interval,
-    then once per interval as a count (a flood of hostile commands must not flood the log)."""
-    video_streams: tuple[VideoStream, ...] = ()
-    """Video streams to advertise (ids 1, 2, ... in this order; empty: no HAS_VIDEO_STREAM). The
-    first one's ``placement`` is the frame TRACK_* commands and tracking statuses refer to."""
-    stream_burst: float = 2.0
-    """Streams are rate-limited by a token bucket (one token per interval, this many at most). A
-    fresh tracker result (update_track / update_geo) goes out on its 275/276 stream at the next
-    poll instead of waiting for the stream's next slot: while results come at about the stream's
-    rate, up to half an interval ahead of the bucket (their jitter); repeats of an unchanged result
-    fill in on the schedule when a whole token is there. The long-run rate is the requested one."""
-
-    def __post_init__(self) -> None:
-        if not 100 <= self.component_id <= 105:
-            raise ValueError(f"camera component id must be 100..105, got {self.component_id}")
-        if self.system_id is not None and not 1 <= self.system_id <= 255:
-            raise ValueError(f"system id must be 1..255 or None, got {self.system_id}")
-        if self.resolution_h_px <= 0 or self.resolution_v_px <= 0:
-            raise ValueError(
-                f"resolution must be positive, got {self.resolution_h_px}x{self.resolution_v_px}")
-        if not 0 <= self.gimbal_device_id <= 255:
-            raise ValueError(f"gimbal_device_id must be 0..255, got {self.gimbal_device_id}")
-        if self.heartbeat_interval_us <= 0 or self.duplicate_window_us < 0:
-            raise ValueError("heartbeat interval must be > 0 and duplicate window >= 0")
-        if not 0 < self.min_stream_interval_us <= self.max_stream_interval_us:
-            raise ValueError("need 0 < min_stream_interval_us <= max_stream_interval_us")
-        if not self.min_stream_interval_us <= self.default_stream_interval_us <= self.max_stream_interval_us:
-            raise ValueError("default_stream_interval_us must lie within [min, max]")
-        if not (self.min_target_px > 0 and 0 < self.default_point_radius <= 1 and self.refusal_log_burst >= 0
-                and self.refusal_log_interval_us > 0):
-            raise ValueError("min_target_px, default_point_radius, refusal_log_* out of range")
-        if not 1.0 <= self.stream_burst <= 10.0:
-            raise ValueError(f"stream_burst must be in [1, 10], got {self.stream_burst}")
-        if len(self.video_streams) > 255:
-            raise ValueError(f"at most 255 video streams, got {len(self.video_streams)}")
-        for s in self.video_streams:
-            p = s.placement
-            if p is not None and (p.image_w, p.image_h) != (self.resolution_h_px, self.resolution_v_px):
-                raise ValueError(f"stream {s.name!r} places a {p.image_w}x{p.image_h} image, the camera's "
-                                 f"is {self.resolution_h_px}x{self.resolution_v_px}")
-
-    @property
-    def tracking_placement(self) -> Placement | None:
-        """Where the tracker's image lies in the picture TRACK_* coordinates refer to (the first
-        stream's; ``None``: they are the tracker's image itself)."""
-        p = self.video_streams[0].placement if self.video_streams else None
-        return None if p is None or p.is_identity else p
-
-    @property
-    def cap_flags(self) -> int:
-        flags = CameraCapFlags.HAS_TRACKING_POINT | CameraCapFlags.HAS_TRACKING_RECTANGLE
-        if self.advertise_geo_status:
-            flags |= CameraCapFlags.HAS_TRACKING_GEO_STATUS
-        if self.video_streams:
-            flags |= CameraCapFlags.HAS_VIDEO_STREAM
-        return int(flags)
-
-
-@dataclass(slots=True)
-class CameraStats:
-    """Running counters of the component (for health reporting and tests)."""
-
-    acks: collections.Counter[str] = field(default_factory=collections.Counter)  # by MAV_RESULT name
-    commands: collections.Counter[int] = field(default_factory=collections.Counter)  # ours, by MAV_CMD id
-    denied_bad_input: int = 0           # DENIED because of parameter values
-    duplicates: int = 0                 # retransmissions answered without re-executing
-    ignored_other_target: int = 0       # addressed to another system/component
-    ignored_broadcast: int = 0          # broadcast command we do not implement
-    ignored_no_sysid: int = 0           # arrived before our system id was known
-    ignored_own_echo: int = 0           # our own messages looped back
-    ignored_not_allowed: int = 0        # sender not in allowed_system_ids
-    autopilot_conflicts: int = 0        # vehicle heartbeats from a second sysid
-    sent: collections.Counter[str] = field(default_factory=collections.Counter)  # by message name
-
 
 # ------------------------------------------------------------------------------------------------
 
@@ -241,21 +121,21 @@ class CameraComponent:
         self._boot_us: int | None = None
         self._next_heartbeat_us: int | None = None
         self._refusals = RefusalLog(self.config.refusal_log_burst, self.config.refusal_log_interval_us)
-        self._streams: dict[int, Stream] = {}
+        self._streams = StatusStreams(self.config)
         self._track: TrackStatusInput | None = None
         self._geo: GeoStatusInput | None = None
         self._requests: collections.deque[OperatorRequest] = collections.deque()
         self._recent: dict[tuple[int, int, int], Recent] = {}
-        self._video_running = [True] * len(self.config.video_streams)
+        self._video = VideoStreams(self.config.video_streams)
         self._handlers: dict[int, Handler] = {
             MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
             MavCmd.REQUEST_CAMERA_INFORMATION: self._cmd_request_camera_information,
-            MavCmd.SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            MavCmd.SET_MESSAGE_INTERVAL: self._streams.set_message_interval,
             MavCmd.CAMERA_TRACK_POINT: self._cmd_track_point,
             MavCmd.CAMERA_TRACK_RECTANGLE: self._cmd_track_rectangle,
             MavCmd.CAMERA_STOP_TRACKING: self._cmd_stop_tracking,
-            MavCmd.REQUEST_VIDEO_STREAM_INFORMATION: self._cmd_request_video_information,
-            MavCmd.REQUEST_VIDEO_STREAM_STATUS: self._cmd_request_video_status,
+            MavCmd.REQUEST_VIDEO_STREAM_INFORMATION: self._video.request_information,
+            MavCmd.REQUEST_VIDEO_STREAM_STATUS: self._video.request_status,
         }
 
     # ---------------------------------------------------------------------------- properties
@@ -280,36 +160,28 @@ class CameraComponent:
 
     def stream_interval_us(self, msg_id: int) -> int | None:
         """Current interval of a stream (``None``: off)."""
-        s = self._streams.get(msg_id)
-        return None if s is None else s.interval_us
+        return self._streams.interval_us(msg_id)
 
     # ---------------------------------------------------------------------------- app inputs
     def update_track(self, status: TrackStatusInput) -> None:
         """Latest tracker state; the next CAMERA_TRACKING_IMAGE_STATUS is built from it (sent at the
         next :meth:`poll` when ``fresh_result_spacing`` of the stream's interval has passed)."""
         self._track = status
-        self._mark_fresh(MsgId.CAMERA_TRACKING_IMAGE_STATUS, status.t_us)
+        self._streams.mark_fresh(MsgId.CAMERA_TRACKING_IMAGE_STATUS, status.t_us)
 
     def update_geo(self, geo: GeoStatusInput | None) -> None:
         """Latest target geolocation (``None``: unknown). Hook for the geolocation stage."""
         self._geo = geo
         if geo is not None:
-            self._mark_fresh(MsgId.CAMERA_TRACKING_GEO_STATUS, geo.t_us)
-
-    def _mark_fresh(self, msg_id: int, t_us: int) -> None:
-        stream = self._streams.get(msg_id)
-        if stream is not None:
-            stream.mark_fresh(t_us)
+            self._streams.mark_fresh(MsgId.CAMERA_TRACKING_GEO_STATUS, geo.t_us)
 
     def set_video_running(self, stream_id: int, running: bool) -> None:
         """Whether stream ``stream_id`` (from 1) is being sent now (VIDEO_STREAM_STATUS_FLAGS_RUNNING;
         every stream starts as running)."""
-        if not 1 <= stream_id <= len(self._video_running):
-            raise ValueError(f"no video stream {stream_id} (have {len(self._video_running)})")
-        self._video_running[stream_id - 1] = running
+        self._video.set_running(stream_id, running)
 
     def video_running(self, stream_id: int) -> bool:
-        return self._video_running[stream_id - 1]
+        return self._video.running(stream_id)
 
     def drain_requests(self) -> list[OperatorRequest]:
         """Operator requests accepted since the last call, oldest first."""
@@ -340,15 +212,8 @@ class CameraComponent:
         if self._next_heartbeat_us is None or now_us >= self._next_heartbeat_us:
             out.append(self._sent(heartbeat()))
             self._next_heartbeat_us = advance(self._next_heartbeat_us, interval, now_us)
-        burst = self.config.stream_burst
-        for msg_id, stream in self._streams.items():
-            # a fresh result goes out at once, a repeat on schedule (token bucket: Stream.due)
-            if not stream.due(now_us, burst):
-                continue
-            built = self._build_stream_message(msg_id)
-            if built is not None:
-                out.append(self._sent(built))
-                stream.spend()
+        # a fresh result goes out at once, a repeat on schedule (token bucket: Stream.due)
+        out.extend(self._sent(m) for m in self._streams.due(now_us, self._build_stream_message))
         return out
 
     # ---------------------------------------------------------------------------- internals
@@ -464,7 +329,7 @@ class CameraComponent:
         if msg_id == MsgId.CAMERA_TRACKING_IMAGE_STATUS:
             return Reply(MavResult.ACCEPTED, (self._image_status(),))
         if msg_id in (MsgId.VIDEO_STREAM_INFORMATION, MsgId.VIDEO_STREAM_STATUS):
-            return self._video_reply(msg_id, cmd.param(2), broadcast)
+            return self._video.reply(msg_id, cmd.param(2), broadcast)
         if msg_id == MsgId.CAMERA_TRACKING_GEO_STATUS and self.config.advertise_geo_status:
             geo = geo_status(self._track, self._geo)
             if geo is None:
@@ -472,55 +337,10 @@ class CameraComponent:
             return Reply(MavResult.ACCEPTED, (geo,))
         return None if broadcast else Reply(MavResult.UNSUPPORTED, reason=f"message {msg_id} not provided")
 
-    def _cmd_request_video_information(self, cmd: CommandIn, _now_us: int, broadcast: bool) -> Reply | None:
-        return self._video_reply(MsgId.VIDEO_STREAM_INFORMATION, cmd.param(1), broadcast)
-
-    def _cmd_request_video_status(self, cmd: CommandIn, _now_us: int, broadcast: bool) -> Reply | None:
-        return self._video_reply(MsgId.VIDEO_STREAM_STATUS, cmd.param(1), broadcast)
-
-    def _video_reply(self, msg_id: int, stream_param: float, broadcast: bool) -> Reply | None:
-        """VIDEO_STREAM_INFORMATION / _STATUS of stream ``stream_param`` (0: every stream)."""
-        streams = self.config.video_streams
-        if not streams:
-            return None if broadcast else Reply(MavResult.UNSUPPORTED, reason="no video stream")
-        # NaN is "unset" (MAVSDK sends REQUEST_MESSAGE(269) with every unused param NaN): all streams
-        sid = 0 if math.isnan(stream_param) else as_int(stream_param)
-        if sid is None or not 0 <= sid <= len(streams):
-            return None if broadcast else Reply(
-                MavResult.DENIED, reason=f"no video stream {stream_param} (have 1..{len(streams)})")
-        ids = range(1, len(streams) + 1) if sid == 0 else (sid,)
-        build = video_information_of if msg_id == MsgId.VIDEO_STREAM_INFORMATION else video_status_of
-        return Reply(MavResult.ACCEPTED, tuple(
-            build(streams[i - 1], stream_id=i, count=len(streams), running=self._video_running[i - 1])
-            for i in ids))
-
     def _cmd_request_camera_information(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
         if cmd.param(1) == 0:  # "0: No action"
             return Reply(MavResult.ACCEPTED)
         return Reply(MavResult.ACCEPTED, (self._camera_information(now_us),))
-
-    def _cmd_set_message_interval(self, cmd: CommandIn, now_us: int, broadcast: bool) -> Reply | None:
-        msg_id = as_int(cmd.param(1))
-        streamable = msg_id in _STREAMABLE and (
-            msg_id != MsgId.CAMERA_TRACKING_GEO_STATUS or self.config.advertise_geo_status)
-        if msg_id is None or not streamable:
-            return None if broadcast else Reply(MavResult.UNSUPPORTED,
-                                                reason=f"no stream for {cmd.param(1)}")
-        interval = as_int(cmd.param(2))
-        cfg = self.config
-        if interval == -1:
-            self._streams.pop(msg_id, None)
-            logger.info("stream %d off", msg_id)
-            return Reply(MavResult.ACCEPTED)
-        if interval == 0:
-            interval = cfg.default_stream_interval_us
-        if interval is None or not cfg.min_stream_interval_us <= interval <= cfg.max_stream_interval_us:
-            return Reply(MavResult.DENIED, reason=(
-                f"interval {cmd.param(2)} us outside -1, 0 or "
-                f"[{cfg.min_stream_interval_us}, {cfg.max_stream_interval_us}]"))
-        self._streams[msg_id] = Stream(interval, now_us)
-        logger.info("stream %d every %d us", msg_id, interval)
-        return Reply(MavResult.ACCEPTED)
 
     def _cmd_track_point(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
         return self._track_reply(track_point(self.config, cmd, now_us), now_us)
@@ -531,22 +351,15 @@ class CameraComponent:
     def _track_reply(self, reply: Reply, now_us: int) -> Reply:
         """TRACK_POINT / TRACK_RECTANGLE accepted: start the image-status stream (``stream_on_track``)."""
         if reply.result is MavResult.ACCEPTED:
-            self._maybe_autostart(now_us)
+            self._streams.autostart(now_us)
         return reply
 
     def _cmd_stop_tracking(self, cmd: CommandIn, now_us: int, _broadcast: bool) -> Reply:
         if not camera_id_ok(self.config, cmd.param(1)):
             return Reply(MavResult.DENIED, reason=f"target camera id {cmd.param(1)} is not ours")
-        stream = self._streams.get(MsgId.CAMERA_TRACKING_IMAGE_STATUS)
-        if stream is not None and stream.auto:
-            del self._streams[MsgId.CAMERA_TRACKING_IMAGE_STATUS]
+        self._streams.stop_auto()
         req = StopTrackingRequest(now_us, (cmd.src_system, cmd.src_component))
         return Reply(MavResult.ACCEPTED, request=req, reason="stop tracking")
-
-    def _maybe_autostart(self, now_us: int) -> None:
-        if self.config.stream_on_track and MsgId.CAMERA_TRACKING_IMAGE_STATUS not in self._streams:
-            self._streams[MsgId.CAMERA_TRACKING_IMAGE_STATUS] = Stream(
-                self.config.default_stream_interval_us, now_us, auto=True)
 
     # ---------------------------------------------------------------------------- messages
     def _camera_information(self, now_us: int) -> MavMessage:

@@ -1,9 +1,13 @@
-"""The flight service: assembles the stages and supervises them in one TaskGroup."""
+"""The flight service: assembles the stages and supervises them in one TaskGroup.
+
+Where a processed frame goes after the MAVLink outputs is :mod:`flightsvc.service.frame_outputs`,
+operator commands go through :mod:`flightsvc.service.commands` and the TaskGroup's supervision is
+:mod:`flightsvc.service.supervise`.
+"""
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import dataclasses
 import logging
@@ -17,14 +21,16 @@ from flightsvc.drivers import AnnotatedSource, CameraModel, FrameSource, GimbalF
 from flightsvc.errors import ConfigError
 from flightsvc.recording import CommandKind
 from flightsvc.replay import CommandOrigin, Playback, ReplayInputs
-from flightsvc.service.act import Actuator, Outbox, operator_commands
+from flightsvc.service.act import Actuator, Outbox
+from flightsvc.service.commands import OperatorCommands
 from flightsvc.service.config import ComponentConfig
+from flightsvc.service.frame_outputs import FrameOutputs
 from flightsvc.service.lifecycle import Lifecycle
 from flightsvc.service.observe import Intake
 from flightsvc.service.perceive import Enhancer, Perceiver
-from flightsvc.service.publish import DropWatch, ErrorTally, Vitals, collect_stats, health, mqtt_commands
-from flightsvc.service.recorder import FrameItem, RecorderThread, open_recorder
+from flightsvc.service.publish import DropWatch, ErrorTally, Vitals, collect_stats, health
 from flightsvc.service.records import FrameRecord, FrameSink
+from flightsvc.service.supervise import Loop, SourceEnded, every_tick, supervise
 from flightsvc.service.video_outputs import VideoOutputs
 from flightsvc.stats import MetricsEndpoint, PrometheusServer, ServiceStats, serve_prometheus
 from flightsvc.stats.server import WsgiApp
@@ -39,21 +45,19 @@ from mav_bridge import (
     LinkConfig,
     LinkKind,
     MavlinkTransport,
-    OperatorRequest,
     SigningConfig,
     open_transport,
     parse_link_url,
     signing_timestamp,
 )
-from mav_bridge.geo import quat_to_euler_zyx
 from mav_bridge.messages import MavMessage, MsgId, as_heartbeat
 from perception.boxes import norm_to_px
 from perception.tracking import Tracker
-from perception.types import BoxNorm, BoxPx, Observation, TrackResult, TrackState
+from perception.types import BoxNorm, Observation, TrackResult
 from pinhole import Intrinsics
 
 if TYPE_CHECKING:
-    from flightsvc.mqtt import MqttConfig, MqttPublisher, MqttStats
+    from flightsvc.mqtt import MqttConfig, MqttStats
 
 __all__ = ["FlightService", "monotonic_us"]
 
@@ -65,10 +69,6 @@ _OUTBOUND_KINDS = frozenset({LinkKind.UDP_OUT, LinkKind.TCP_OUT})
 
 def monotonic_us() -> int:
     return time.monotonic_ns() // 1000
-
-
-class _SourceEnded(Exception):  # noqa: N818 - a signal that ends the TaskGroup, not an error
-    """The frame source delivered its last frame."""
 
 
 def _with_link(config: ComponentConfig) -> tuple[ComponentConfig, LinkConfig | None]:
@@ -100,18 +100,6 @@ async def _serve_metrics(stack: contextlib.AsyncExitStack, stats: ServiceStats, 
     return server
 
 
-def _frame_record(obs: Observation, result: TrackResult | None, act: Actuator, now: int, t0: int,
-                  fix: GeoFix | None) -> FrameRecord:
-    """What the service keeps of a processed frame (:attr:`FlightService.records`)."""
-    g = act.geo_state.gimbal()
-    pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
-    return FrameRecord(
-        t_us=obs.t_us, track_box=result.box.as_tuple() if result is not None and result.box else None,
-        state=result.state if result is not None else TrackState.IDLE,
-        gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw, process_ms=(now - t0) / 1e3,
-        geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None)
-
-
 class FlightService(Lifecycle):
     """The tracking service on one frame source and (optionally) one MAVLink link."""
 
@@ -137,23 +125,21 @@ class FlightService(Lifecycle):
                                    threads=config.perception_threads, enhancer=enhancer)
         self.out = Outbox(self.stats.observe, gimbal_control=config.gimbal_control)
         self.out.record = self._record_mavlink
-        self._annotated = source if isinstance(source, AnnotatedSource) else None
+        self._commands = OperatorCommands(self.perceiver, self.stats, lambda: self.act)
         self._follower = source if isinstance(source, GimbalFollower) else None
         self._replay = replay
         self._replay_codec = Codec(255, 190)  # decodes recorded telemetry; never sends
-        self._clock, self._frame_sink = clock, frame_sink
-        self._mqtt_config = mqtt
-        self._mqtt: MqttPublisher | None = None
-        self._mqtt_last: MqttPublisher | None = None  # kept after the run for its stats
-        self._record_dir, self._record_info = record_dir, dict(record_info or {})
-        self._recorder: RecorderThread | None = None
+        self._clock = clock
         self._screens = VideoOutputs(config.video)
+        self._outputs = FrameOutputs(
+            self.stats, self._screens, history_frames=config.history_frames, mqtt=mqtt,
+            record_dir=record_dir, record_info=record_info, frame_sink=frame_sink,
+            annotated=source if isinstance(source, AnnotatedSource) else None)
         self._metrics_endpoint = metrics
         self._metrics_port: int | None = None
         self.codec = _codec(config)
         self._act: Actuator | None = None
         self._link: MavlinkTransport | None = None
-        self._history: collections.deque[FrameRecord] = collections.deque(maxlen=config.history_frames)
         self._frame_offset_us = 0
         super().__init__()
         self._ready = False
@@ -170,7 +156,7 @@ class FlightService(Lifecycle):
 
     @property
     def records(self) -> list[FrameRecord]:
-        return list(self._history)
+        return list(self._outputs.history)
 
     @property
     def act(self) -> Actuator:
@@ -212,15 +198,16 @@ class FlightService(Lifecycle):
     def mqtt_stats(self) -> MqttStats | None:
         """The MQTT publisher's counters (live, or as it ended); ``None`` without MQTT or before it
         started."""
-        return self._mqtt_last.stats if self._mqtt_last is not None else None
+        last = self._outputs.mqtt_last
+        return last.stats if last is not None else None
 
     def _vitals(self) -> Vitals:
-        act = self._act
+        act, outputs = self._act, self._outputs
         return Vitals(
             source=self.source, codec=self.codec, frame_errors=self.errors, last=self.perceiver.last,
-            perception_cpu_s=self.perceiver.cpu_s, recorder=self._recorder, mqtt=self._mqtt_last,
-            mqtt_configured=self._mqtt_config is not None,
-            mqtt_connected=self._mqtt is not None and self._mqtt.connected,
+            perception_cpu_s=self.perceiver.cpu_s, recorder=outputs.recorder, mqtt=outputs.mqtt_last,
+            mqtt_configured=outputs.mqtt_config is not None,
+            mqtt_connected=outputs.mqtt is not None and outputs.mqtt.connected,
             link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
             gimbal=act.gimbal if act is not None else None,
             autopilot_seen=act is not None and act.component.autopilot is not None,
@@ -228,7 +215,8 @@ class FlightService(Lifecycle):
 
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""
-        return health(self.stats, self._vitals(), list(self._history)[-40:], len(self._history))
+        history = self._outputs.history
+        return health(self.stats, self._vitals(), list(history)[-40:], len(history))
 
     # ------------------------------------------------------------------ running
 
@@ -267,12 +255,7 @@ class FlightService(Lifecycle):
             if self.link_config is not None:
                 self._link = await stack.enter_async_context(open_transport(self.link_config, self.codec))
                 self.out.link = self._link
-            if self._record_dir is not None:
-                info = {"source": self.source.name, "tracker": self.config.tracker, **self._record_info}
-                self._recorder = open_recorder(
-                    self._record_dir, model, self.events.sensor_size if self.events else None, info,
-                    on_frame_written=lambda ms: self.stats.observe("record_write", ms))
-                stack.callback(self._recorder.close)
+            self._outputs.open_recorder(stack, model, self.events, self.source.name, self.config.tracker)
             if self.config.video.mode is VideoMode.SERVE:
                 stack.callback(self._screens.start_video(self.act, model.fps).close)
             stack.callback(lambda: self.act.release(self._clock()))
@@ -291,32 +274,21 @@ class FlightService(Lifecycle):
         if self._act is None:
             return
         k = self.intrinsics
-        self._command(norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None,
-                      now_us=self._clock())
+        self._commands.command(norm_to_px(box_norm, k.width, k.height) if box_norm is not None else None,
+                               now_us=self._clock())
 
     async def _serve(self, stream: AsyncGenerator[Observation, None], first: Observation) -> None:
-        link = self._link
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._frame_loop(stream, first), name="frames")
-                if link is not None:
-                    tg.create_task(self._rx_loop(link), name="mavlink-rx")
-                    tg.create_task(self._every_tick(self.act.tick), name="mavlink-tick")
-                    tg.create_task(self._every_tick(lambda now: self.act.gimbal_tick(
-                        now, live=self._replay is None)), name="gimbal")
-                if self._mqtt_config is not None:
-                    tg.create_task(self._mqtt_loop(), name="mqtt")
-                tg.create_task(self._health_loop(), name="health")
-        except ExceptionGroup as group:
-            _, rest = group.split(_SourceEnded)
-            if rest is None:
-                log.info("source %s ended after %d frames", self.source.name,
-                         self.source.stats.frames_received)
-                return
-            leaves = _leaves(rest)
-            if len(leaves) == 1:
-                raise leaves[0] from None
-            raise rest from None
+        link, tick_s = self._link, self.config.tick_s
+        loops: list[Loop] = [("frames", lambda: self._frame_loop(stream, first))]
+        if link is not None:
+            loops += [("mavlink-rx", lambda: self._rx_loop(link)),
+                      ("mavlink-tick", lambda: every_tick(self.act.tick, self._clock, tick_s)),
+                      ("gimbal", lambda: every_tick(lambda now: self.act.gimbal_tick(
+                          now, live=self._replay is None), self._clock, tick_s))]
+        if self._outputs.mqtt_config is not None:
+            loops.append(("mqtt", lambda: self._outputs.mqtt_loop(self.health, self._command_norm)))
+        loops.append(("health", self._health_loop))
+        await supervise(loops, self.source)
 
     # ------------------------------------------------------------------ the loops
 
@@ -331,16 +303,16 @@ class FlightService(Lifecycle):
             else:
                 state_us, requests = self.act.take_replay_telemetry(
                     obs.t_us, playback, self._replay_codec,
-                    self._recorder.mavlink_bytes if self._recorder is not None else None)
-                self._apply_requests(requests, t0)
+                    self._outputs.recorder.mavlink_bytes if self._outputs.recorder is not None else None)
+                self._commands.requests(requests, t0)
                 for cmd in playback.commands_until(obs.t_us):
-                    self._command(cmd.box, point=cmd.kind is CommandKind.POINT, now_us=t0)
+                    self._commands.command(cmd.box, point=cmd.kind is CommandKind.POINT, now_us=t0)
             try:
                 await self._process(obs, t0, state_us, self.intake.origin_ns)
             except Exception as exc:  # the per-frame boundary: one bad frame must not stop the service
                 self._frame_errors.record(exc, f"processing the frame at {obs.t_us} us")
             obs = await self.intake.next(stream)
-        raise _SourceEnded
+        raise SourceEnded
 
     async def _process(self, obs: Observation, t0: int, state_us: int, origin_ns: int) -> None:
         assert obs.frame is not None
@@ -350,21 +322,7 @@ class FlightService(Lifecycle):
             fix = self._act_on(result, now, state_us, t0, origin_ns)
             if self._link is not None:
                 self.act.send_due(now)
-        self._screens.offer(obs.frame, result)
-        record = _frame_record(obs, result, self.act, now, t0, fix)
-        self._history.append(record)
-        if self._mqtt is not None and result is not None:
-            with self.stats.timed("mqtt"):
-                self._mqtt.publish_track(result, self.model.width_px, self.model.height_px,
-                                         self.component_geo())
-        if self._recorder is not None:
-            with self.stats.timed("record"):
-                annotation = self._annotated.annotation(obs.t_us) if self._annotated is not None else None
-                self._recorder.frame(FrameItem(obs, annotation, result, command, state_us,
-                                               (fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
-                                               if fix is not None else None))
-        if self._frame_sink is not None:
-            await asyncio.to_thread(self._frame_sink, obs.frame, record)
+        await self._outputs.frame(obs, result, command, self.act, now, t0, state_us, fix)
 
     def _act_on(self, result: TrackResult | None, now: int, state_us: int, t0: int,
                 origin_ns: int) -> GeoFix | None:
@@ -393,49 +351,15 @@ class FlightService(Lifecycle):
             if hb is not None and autopilot is not None and hb.probably_vehicle \
                     and hb.src_system == autopilot.src_system:
                 self._autopilot_hb_ns = rx_ns
-            self._apply_requests(requests, now)
-
-    async def _every_tick(self, tick: Callable[[int], None]) -> None:
-        while True:
-            tick(self._clock())
-            await asyncio.sleep(self.config.tick_s)
-
-    async def _mqtt_loop(self) -> None:
-        from flightsvc.mqtt import MqttPublisher  # aiomqtt only when MQTT is configured
-
-        assert self._mqtt_config is not None
-        async with MqttPublisher(self._mqtt_config, health_source=self.health) as pub:
-            self._mqtt = self._mqtt_last = pub
-            try:
-                async for box_norm in mqtt_commands(pub):
-                    self._command_norm(box_norm)
-            finally:
-                self._mqtt = None
+            self._commands.requests(requests, now)
 
     async def _health_loop(self) -> None:
         drops = DropWatch(self.config.health_interval_s)
         while True:
             await asyncio.sleep(self.config.health_interval_s)
             self.last_health = self.health()
-            drops.check(self.source.stats, self._recorder.dropped if self._recorder is not None else 0)
-
-    # ------------------------------------------------------------------ operator commands
-
-    def _apply_requests(self, requests: list[OperatorRequest], now_us: int) -> None:
-        k = self.intrinsics
-        radius = self.component.config.default_point_radius
-        for box, point in operator_commands(requests, k.width, k.height, default_radius=radius):
-            self._command(box, point=point, now_us=now_us)
-
-    def _command(self, box: BoxPx | None, *, now_us: int, point: bool = False) -> None:
-        """Track ``box`` from the next frame on, or stop (``None``): the perceiver and the outputs."""
-        self.stats.inc("commands")
-        self.perceiver.command(box, point=point)
-        if box is None:
-            self.act.track_stopped(now_us)
-        else:
-            log.info("track %s %s", "point" if point else "rectangle", box)
-            self.act.track_started(box, now_us, point=point)
+            recorder = self._outputs.recorder
+            drops.check(self.source.stats, recorder.dropped if recorder is not None else 0)
 
     # ------------------------------------------------------------------ clocks and recording
 
@@ -446,12 +370,7 @@ class FlightService(Lifecycle):
     def _record_mavlink(self, msg: MavMessage, t_us: int | None = None) -> None:
         """Live link traffic into the recording at ``t_us`` (frames' clock; default now). A
         replay records the replayed telemetry instead."""
-        if self._recorder is not None and self._replay is None:
-            self._recorder.mavlink(t_us if t_us is not None else self._frame_time_us(self._clock()), msg)
+        recorder = self._outputs.recorder
+        if recorder is not None and self._replay is None:
+            recorder.mavlink(t_us if t_us is not None else self._frame_time_us(self._clock()), msg)
 
-
-def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
-    out: list[BaseException] = []
-    for exc in group.exceptions:
-        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
-    return out

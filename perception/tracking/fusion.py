@@ -71,8 +71,9 @@ updater; a pending step not settled is applied at the start of the next update, 
 are the same as without deferral unless something vetoes).
 
 The settings are in :mod:`perception.tracking.fusion_config`, the per-track state in
-:mod:`perception.tracking.fusion_state` and the crops and box refinement (steps 2 and 6) in
-:mod:`perception.tracking.fusion_box`; the public names are re-exported here.
+:mod:`perception.tracking.fusion_state`, the crops and box refinement (steps 2 and 6) in
+:mod:`perception.tracking.fusion_box` and the model choice and response (step 4) in
+:mod:`perception.tracking.fusion_response`; the public names are re-exported here.
 """
 
 from __future__ import annotations
@@ -88,7 +89,6 @@ from perception.events import EventPacket, voxel_patch
 from perception.tracking.box_net import BoxNet
 from perception.tracking.dcf import (
     cosine_window,
-    dcf_response,
     gaussian_label,
     kernel_energy,
     peak_to_sidelobe,
@@ -97,6 +97,7 @@ from perception.tracking.dcf import (
 from perception.tracking.fusion_box import box_crop, crop_frame, refine_box
 from perception.tracking.fusion_config import FusionConfig, OptionError, Range, TrackerMode
 from perception.tracking.fusion_net import FusionNet, NetConfig, frame_to_input
+from perception.tracking.fusion_response import branch_response, select_branch
 from perception.tracking.fusion_state import Branch, BranchModel, Confidence, FusionState, Window
 from perception.types import BoxPx, Modality, Observation, TrackResult, TrackState
 
@@ -217,52 +218,6 @@ class FusionTracker:
         if feats.frames is not None and feats.events is not None and self.config.fusion == "features":
             spectra["fused"] = spectra["frames"] + spectra["events"]
         return spectra
-
-    def _branch(self, available: dict[Branch, torch.Tensor],
-                models: dict[Branch, BranchModel]) -> Branch | None:
-        """Which model this step uses: fused when both inputs exist (response fusion: when both
-        branch models exist), else the branch present."""
-        both = all(b in available and b in models for b in ("frames", "events"))
-        if self.config.fusion == "responses" and both:
-            return "fused"
-        order: tuple[Branch, ...] = ("fused", "frames", "events")
-        for name in order:
-            if name in available and name in models:
-                return name
-        return None
-
-    def _response(self, spectra: dict[Branch, torch.Tensor], st: FusionState,
-                  branch: Branch) -> tuple[torch.Tensor, frozenset[Branch], dict[Branch, float]]:
-        """DCF response ``(S, H, W)`` of the step's model (see ``FusionConfig.fusion``) and the
-        branches too unsure to learn from this step (response fusion gates each branch's update
-        on its own peak and PSR, so a blacked-out frame cannot overwrite the frame model), with each
-        branch's peak (for the ``update_ratio`` statistics; empty for a single response)."""
-        models = st.models
-        if branch != "fused" or self.config.fusion == "features":
-            model = models[branch]
-            return dcf_response(spectra[branch], model.zf, model.alphaf, self._feat), frozenset(), {}
-        cfg = self.config
-        parts: list[tuple[float, torch.Tensor]] = []
-        unsure: set[Branch] = set()
-        peaks: dict[Branch, float] = {}
-        names: tuple[Branch, ...] = ("frames", "events")
-        for b in names:
-            if b not in models:
-                continue
-            r = dcf_response(spectra[b], models[b].zf, models[b].alphaf, self._feat)
-            top = r[int(r.flatten(1).amax(dim=1).argmax())]
-            pk = response_peak(top)
-            psr = peak_to_sidelobe(top, pk)
-            peaks[b] = pk.value
-            sure = pk.value >= cfg.min_peak and psr >= cfg.min_psr
-            if not (sure and st.confident(b, pk.value, cfg.update_ratio)):
-                unsure.add(b)
-            parts.append((max(pk.value, 0.0) * max(psr - 1.0, 0.0), r))
-        total = sum(q for q, _ in parts)
-        zero = torch.zeros_like(parts[0][1])
-        if total <= 0.0:
-            return sum((r for _, r in parts), zero) / len(parts), frozenset(unsure), peaks
-        return sum((r * (q / total) for q, r in parts), zero), frozenset(unsure), peaks
 
     def _scale_ids(self, st: FusionState) -> list[int]:
         """Which pyramid levels this step searches (the scale schedule, module docstring)."""
@@ -397,11 +352,11 @@ class FusionTracker:
         windows = self._windows(st, levels)
         with torch.inference_mode():
             spectra = self._features(image, events, windows)
-            branch = self._branch(spectra, st.models)
+            branch = select_branch(spectra, st.models, cfg.fusion)
             if branch is None:  # no model yet for the inputs present (e.g. no events at init)
                 self._learn(st, spectra, scale_ids.index(cfg.num_scales // 2), (0.0, 0.0), 1.0)
                 return self._coast(obs, st)
-            resp, unsure, peaks = self._response(spectra, st, branch)
+            resp, unsure, peaks = branch_response(spectra, st, branch, cfg, self._feat)
             best_vals = resp.flatten(1).amax(dim=1)
             pen = torch.tensor([self._penalties[i] for i in scale_ids], dtype=best_vals.dtype)
             best = int(torch.argmax(best_vals * pen).item())

@@ -10,8 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, Future
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,15 +18,13 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from service_fakes import FakeLink, H, InlineExecutor, W, fake_actuator, received
 
-from flightsvc.drivers import CameraModel
 from flightsvc.mqtt import encode_track
 from flightsvc.recording import Recorder, read_tracks
-from flightsvc.service import ComponentConfig
-from flightsvc.service.act import Actuator, Outbox
+from flightsvc.service.act import Actuator
 from flightsvc.service.perceive import Perceiver
 from flightsvc.stats import ServiceStats
-from mav_bridge import Codec
 from mav_bridge.messages import MavCmd, MavMessage, MsgId
 from perception.types import BoxPx, Frame, Modality, Observation, TrackResult, TrackState
 
@@ -40,51 +37,13 @@ ERROR = mavlink2.CAMERA_TRACKING_STATUS_FLAGS_ERROR
 SETPOINT = "GIMBAL_MANAGER_SET_PITCHYAW"  # the fake autopilot's heartbeat says ArduPilot
 
 
-W, H = 160, 120
-
-
-class InlineExecutor(Executor):
-    """Runs each job at once in the caller's thread (no worker thread in these tests)."""
-
-    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
-        fut: Future[Any] = Future()
-        try:
-            fut.set_result(fn(*args, **kwargs))
-        except Exception as exc:  # a future carries the failure
-            fut.set_exception(exc)
-        return fut
-
-
-class FakeLink:
-    def __init__(self) -> None:
-        self.sent: list[tuple[MavMessage, tuple[int, int] | None]] = []
-
-    def send(self, msg: MavMessage, *, source: tuple[int, int] | None = None) -> bool:
-        self.sent.append((msg, source))
-        return True
-
-
 def _obs(t_us: int) -> Observation:
     return Observation(t_us, Frame(t_us, np.zeros((H, W), np.uint8), Modality.GRAY), None)
 
 
-def _received(*msgs: Any, src: tuple[int, int] = (1, 1)) -> list[MavMessage]:
-    """pymavlink messages as the codec decodes them off the wire (from ``src``)."""
-    mav = mavlink2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
-    codec = Codec(1, 100)
-    return [m for msg in msgs for m in codec.feed(bytes(msg.pack(mav)))]
-
-
 def _actuator(now_us: int, **cfg: Any) -> tuple[Actuator, FakeLink]:
-    """An actuator on a fake link that has seen an ArduPilot quadrotor's heartbeat from (1, 1)."""
-    out = Outbox(lambda _stage, _ms: None, clock_ns=lambda: now_us * 1000)
-    link = FakeLink()
-    out.link = link
-    model = CameraModel.from_hfov(W, H, 60.0, 20.0, Modality.GRAY)
-    act = Actuator(ComponentConfig(system_id=1, **cfg), model, out)
-    for msg in _received(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)):
-        act.on_message(msg, now_us, now_us, live=True)
-    return act, link
+    """An actuator on a fake link at ``now_us`` that has seen an ArduPilot quadrotor's heartbeat."""
+    return fake_actuator(lambda: now_us, **cfg)
 
 
 def script(k: int, before: int = 5, after: int = 5) -> list[TrackState]:
@@ -211,7 +170,7 @@ def _ask(act: Actuator, clock: int, *params: float) -> list[MavMessage]:
     """A ground station's COMMAND_LONG to the camera; the component's replies."""
     cmd = mavlink2.MAVLink_command_long_message(1, 100, int(params[0]), 0, *params[1:])
     replies: list[MavMessage] = []
-    for msg in _received(cmd, src=(255, 190)):
+    for msg in received(cmd, src=(255, 190)):
         replies += act.on_message(msg, clock, clock, live=True)[0]
     return replies
 
@@ -233,7 +192,7 @@ def _ack_configures(act: Actuator, link: FakeLink, since: int, clock: int) -> tu
             released |= msg.param1 == -3
             took |= msg.param1 == 1
             ack = mavlink2.MAVLink_command_ack_message(msg.command, 0, 0, 0, 1, 100)
-            for m in _received(ack):
+            for m in received(ack):
                 act.on_message(m, clock, clock, live=True)
     return took, released
 
@@ -266,7 +225,7 @@ def _frame(rig: Rig, now: int, i: int, flight: Flight) -> FrameLog:
     """Frame ``i`` at ``now``: telemetry in, perceive → act → MQTT encode → recorder, exactly as
     the service's frame loop chains them, then the periodic output; notes the gimbal CONFIGUREs."""
     act, since = rig.act, len(rig.link.sent)
-    for msg in _received(*_telemetry(now // 1000)):
+    for msg in received(*_telemetry(now // 1000)):
         act.on_message(msg, now, now, live=True)
     act.take_live_telemetry()
     result, _ = asyncio.run(rig.perceiver.process(_obs(now)))

@@ -5,38 +5,23 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import AsyncIterator, Callable
-from concurrent.futures import Executor, Future
 from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from service_fakes import FakeLink, H, InlineExecutor, W, fake_actuator, received
 
-from flightsvc.drivers import CameraModel, DriverError, SourceStalledError, SourceStats
+from flightsvc.drivers import DriverError, SourceStalledError, SourceStats
 from flightsvc.recording import CommandKind
-from flightsvc.service import ComponentConfig
 from flightsvc.service.act import Actuator, Outbox
 from flightsvc.service.observe import Intake
 from flightsvc.service.perceive import Perceiver
 from flightsvc.service.publish import Vitals, collect_stats, health
 from flightsvc.stats import ServiceStats
 from mav_bridge import Codec
-from mav_bridge.messages import MavMessage, MsgId
+from mav_bridge.messages import MsgId
 from perception.types import BoxPx, Frame, Modality, Observation, TrackResult, TrackState
-
-W, H = 160, 120
-
-
-class InlineExecutor(Executor):
-    """Runs each job at once in the caller's thread (no worker thread in these tests)."""
-
-    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
-        fut: Future[Any] = Future()
-        try:
-            fut.set_result(fn(*args, **kwargs))
-        except Exception as exc:  # a future carries the failure
-            fut.set_exception(exc)
-        return fut
 
 
 class StubTracker:
@@ -151,35 +136,9 @@ def test_the_enhancer_sees_each_frame_before_the_tracker() -> None:
 
 # ------------------------------------------------------------------------------ act
 
-class FakeLink:
-    def __init__(self) -> None:
-        self.sent: list[tuple[MavMessage, tuple[int, int] | None]] = []
-
-    def send(self, msg: MavMessage, *, source: tuple[int, int] | None = None) -> bool:
-        self.sent.append((msg, source))
-        return True
-
-    def types(self) -> list[str]:
-        return [m.get_type() for m, _ in self.sent]
-
-
-def _received(*msgs: Any, src: tuple[int, int] = (1, 1)) -> list[MavMessage]:
-    """pymavlink messages as the codec decodes them off the wire (from ``src``)."""
-    mav = mavlink2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
-    codec = Codec(1, 100)
-    return [m for msg in msgs for m in codec.feed(bytes(msg.pack(mav)))]
-
-
 def _actuator(clock: list[int], **cfg: Any) -> tuple[Actuator, FakeLink, list[tuple[str, float]]]:
     observed: list[tuple[str, float]] = []
-    out = Outbox(lambda stage, ms: observed.append((stage, ms)), clock_ns=lambda: clock[0] * 1000)
-    link = FakeLink()
-    out.link = link
-    model = CameraModel.from_hfov(W, H, 60.0, 20.0, Modality.GRAY)
-    act = Actuator(ComponentConfig(system_id=1, **cfg), model, out)
-    hb = mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)  # quadrotor, ArduPilot
-    for msg in _received(hb):
-        act.on_message(msg, clock[0], clock[0], live=True)
+    act, link = fake_actuator(lambda: clock[0], lambda stage, ms: observed.append((stage, ms)), **cfg)
     return act, link, observed
 
 
@@ -187,7 +146,7 @@ def test_actuator_steers_the_gimbal_on_a_tracked_box_and_times_the_status() -> N
     clock = [1_000_000]
     act, link, observed = _actuator(clock)
     ask = mavlink2.MAVLink_command_long_message(1, 100, 511, 0, 275, 50_000, 0, 0, 0, 0, 0)
-    for msg in _received(ask, src=(255, 190)):  # SET_MESSAGE_INTERVAL 275 at 20 Hz, as QGC does
+    for msg in received(ask, src=(255, 190)):  # SET_MESSAGE_INTERVAL 275 at 20 Hz, as QGC does
         act.on_message(msg, clock[0], clock[0], live=True)
     act.track_started(BoxPx(100, 50, 10, 10), clock[0], point=False)
     assert "COMMAND_LONG" in link.types()       # DO_GIMBAL_MANAGER_CONFIGURE: take control
@@ -227,7 +186,7 @@ def test_outbox_times_the_first_status_after_a_result_once() -> None:
     out = Outbox(lambda stage, ms: observed.append((stage, ms)), clock_ns=lambda: now[0] * 1000)
     link = FakeLink()
     out.link = link
-    (status,) = _received(mavlink2.MAVLink_camera_tracking_image_status_message(
+    (status,) = received(mavlink2.MAVLink_camera_tracking_image_status_message(
         0, 0, 0, math.nan, math.nan, math.nan, 0.1, 0.1, 0.2, 0.2))
     out.frame_result(origin_ns=1_000 * 1000)
     out.send([status], (1, 100))

@@ -37,13 +37,16 @@ from importlib import resources
 from typing import TYPE_CHECKING, Literal
 
 from flightsvc.trackers.options import (
+    DEFAULT_VERIFIER,
     GROUPS,
     TrackerOptionError,
+    VerifierKind,
     decode_options,
     flat_spec_items,
     fusion_settings,
     longterm_config,
     longterm_values,
+    longterm_verifier,
     merge_options,
     nest,
     options_table,
@@ -146,11 +149,12 @@ PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
 
 @dataclass(frozen=True, slots=True)
 class TrackerSettings:
-    """What a fusion tracker runs with: its ``FusionConfig`` and the long-term layer's settings
-    (``None``: the layer off)."""
+    """What a fusion tracker runs with: its ``FusionConfig``, the long-term layer's settings
+    (``None``: the layer off) and the layer's verifier."""
 
     fusion: FusionConfig
     longterm: LongTermConfig | None
+    verifier: VerifierKind = DEFAULT_VERIFIER
 
 
 def _preset(name: str) -> TrackerPreset:
@@ -181,7 +185,7 @@ def tracker_settings(name: str, options: Mapping[str, object] | None = None, *,
         raise TrackerOptionError(f"tracker {name!r} is an OpenCV tracker and has no fusion settings")
     values = decode_options(name, options or {}, strings=strings)
     config = FusionConfig(**{**preset.settings, **fusion_settings(values), "mode": preset.mode})  # type: ignore[arg-type]
-    return TrackerSettings(config, longterm_config(name, values))
+    return TrackerSettings(config, longterm_config(name, values), longterm_verifier(values))
 
 
 def tracker_config(name: str, options: Mapping[str, object] | None = None, *,
@@ -266,7 +270,7 @@ def effective_tracker_options(spec: str, options: Mapping[str, object] | None = 
     out = {group: {name_: getattr(settings.fusion, opt.field) for name_, opt in table[group].items()
                    if opt.field is not None}
            for group in GROUPS if group != "longterm"}
-    out["longterm"] = longterm_values(settings.longterm)
+    out["longterm"] = longterm_values(settings.longterm, settings.verifier)
     return out
 
 
@@ -297,9 +301,25 @@ def make_tracker(spec: str, options: Mapping[str, object] | None = None) -> Trac
         local = FusionTracker(config, net=shipped_net(), box_net=box_net)
     if settings.longterm is None:
         return local
-    from perception.tracking.longterm import LongTermTracker
+    return _long_term(local, name, given, settings.longterm, settings.verifier)
 
-    return LongTermTracker(local, settings.longterm)
+
+def _long_term(local: Tracker, name: str, given: dict[str, object], config: LongTermConfig,
+               verifier: VerifierKind) -> Tracker:
+    """``local`` inside the long-term layer with the chosen verifier. Without the shipped verifier
+    weights (a warning) the layer falls back to the NCC verifier with its own thresholds (the
+    thresholds given in the options still win)."""
+    from perception.tracking.longterm import LongTermTracker, NCCVerifier
+
+    net = shipped_verifier() if verifier == "net" else None
+    if net is not None:
+        from perception.tracking.longterm.verifier_net import NetVerifier
+
+        return LongTermTracker(local, config, NetVerifier(net))
+    if verifier == "net":
+        fallback = tracker_settings(name, merge_options(given, {"longterm": {"verifier": "ncc"}})).longterm
+        config = fallback if fallback is not None else config
+    return LongTermTracker(local, config, NCCVerifier())
 
 
 TRACKERS: Mapping[str, Callable[..., Tracker]] = types.MappingProxyType({

@@ -53,17 +53,21 @@ from perception.tracking.fusion_config import (
 
 if TYPE_CHECKING:
     from perception.tracking.longterm import LongTermConfig
+    from perception.tracking.longterm.verifier import SimilarityThresholds
 
 __all__ = [
+    "DEFAULT_VERIFIER",
     "GROUPS",
     "LONGTERM_OPTIONS",
     "Option",
     "TrackerOptionError",
+    "VerifierKind",
     "decode_options",
     "flat_spec_items",
     "fusion_settings",
     "longterm_config",
     "longterm_values",
+    "longterm_verifier",
     "merge_options",
     "nest",
     "options_table",
@@ -73,22 +77,32 @@ GROUPS: tuple[str, ...] = (*OPTION_GROUPS, "longterm")
 """The option groups, in the order they are shown."""
 
 _Count = Annotated[int, Range(1, 10_000)]
+_Similarity = Annotated[float, Range(-1.0, 1.0)]
+VerifierKind = Literal["net", "ncc"]
+"""The long-term layer's verifiers: ``net`` the learned one (``NetVerifier`` with the shipped
+weights), ``ncc`` the classical one (``NCCVerifier``)."""
 LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxyType({
     "enabled": ((), bool),
+    "verifier": ((), VerifierKind),
     "cme": (("cme",), bool),
     "reposition": (("reposition",), bool),
     "reposition_px": (("reposition_px",), Annotated[float, Range(0.0, 1000.0)]),
     "veto_local": (("veto_local",), bool),
     "patience": (("switcher", "patience"), _Count),
     "coast_frames": (("coast_frames",), Annotated[int, Range(0, 10_000)]),
-    "accept_similarity": (("accept_similarity",), Annotated[float, Range(-1.0, 1.0)]),
+    "low_similarity": (("switcher", "min_similarity"), _Similarity),
+    "learn_similarity": (("gate", "min_similarity"), _Similarity),
+    "accept_similarity": (("accept_similarity",), _Similarity),
     "redetect_interval": (("redetect_interval",), _Count),
     "use_events": (("use_events",), bool),
 })
-"""``longterm`` option → (its attribute path in ``LongTermConfig``; ``()``: ``enabled``, the
-registry's own) and its type with its range. ``patience`` is ``switcher.patience`` (seed C's N = 5
-low-confidence frames before re-detection), ``accept_similarity`` seed C's ``t^S`` in the
-verifier's units (NCC: -1..1), ``redetect_interval`` frames between re-detection passes while
+"""``longterm`` option → (its attribute path in ``LongTermConfig``; ``()``: ``enabled`` and
+``verifier``, the registry's own) and its type with its range. ``patience`` is
+``switcher.patience`` (seed C's N = 5 low-confidence frames before re-detection);
+``low_similarity`` (a local box below it makes a low frame), ``learn_similarity`` (the update
+gate's) and ``accept_similarity`` (seed C's ``t^S``) are in the verifier's units (NCC: -1..1, the
+net: 0..1) and default to the chosen verifier's own (``SimilarityThresholds``);
+``redetect_interval`` frames between re-detection passes while
 searching, ``coast_frames`` low frames reported COASTING before LOST; ``cme``, ``reposition``
 (``reposition_px``: least box-edge motion, pixels) and ``veto_local`` switch camera-motion
 estimation, moving the local tracker's search by it and vetoing its model update on low frames
@@ -280,9 +294,35 @@ issue's rule that nothing may get worse where nothing is lost. ``longterm.enable
 on (the ``longterm-dev``/``-check`` suites, the service's LOST/REDETECTED handling)."""
 
 
+DEFAULT_VERIFIER: VerifierKind = "ncc"
+"""The verifier of the long-term layer when ``longterm.verifier`` is not given: NCC, the one the
+layer's thresholds and evaluations were chosen with. The learned verifier (``net``) separates
+target from hard negatives far better on held-out clips (hdr-dev AUC 0.966 vs 0.611) but scores
+small, fast targets erratically from frame to frame (the smoke car, 11x12 px: 0.03 to 0.86 on
+consecutive visible frames), so its thresholds are not settled and it is opt-in (docs/NOTES.md)."""
+
+
+def longterm_verifier(values: Mapping[str, tuple[str, object]]) -> VerifierKind:
+    """The ``longterm.verifier`` in ``values`` (:data:`DEFAULT_VERIFIER` when not given)."""
+    kind = values.get("longterm.verifier", ("", DEFAULT_VERIFIER))[1]
+    return "net" if kind == "net" else "ncc"
+
+
+def verifier_thresholds(kind: VerifierKind) -> SimilarityThresholds:
+    """The similarity thresholds verifier ``kind`` declares (its class's ``thresholds``)."""
+    if kind == "ncc":
+        from perception.tracking.longterm.verifier import NCCVerifier
+
+        return NCCVerifier.thresholds
+    from perception.tracking.longterm.verifier_net import NetVerifier
+
+    return NetVerifier.thresholds
+
+
 def longterm_config(tracker: str, values: Mapping[str, tuple[str, object]]) -> LongTermConfig | None:
-    """The layer's settings from the ``longterm`` options in ``values`` over ``LongTermConfig()``;
-    ``None`` unless ``longterm.enabled`` is true (:data:`LONGTERM_BY_DEFAULT` when not given)."""
+    """The layer's settings from the ``longterm`` options in ``values`` over ``LongTermConfig()``
+    with the chosen verifier's similarity thresholds (:func:`longterm_verifier`); ``None`` unless
+    ``longterm.enabled`` is true (:data:`LONGTERM_BY_DEFAULT` when not given)."""
     from perception.tracking.longterm import LongTermConfig
 
     table = options_table()["longterm"]
@@ -294,7 +334,8 @@ def longterm_config(tracker: str, values: Mapping[str, tuple[str, object]]) -> L
             changes[table[name].path] = value
             given.append(spelled)
     try:
-        config: LongTermConfig = _replace_paths(LongTermConfig(), changes)
+        base = LongTermConfig().with_thresholds(verifier_thresholds(longterm_verifier(values)))
+        config: LongTermConfig = _replace_paths(base, changes)
     except ValueError as exc:  # a rule across options, e.g. coast_frames below switcher.patience
         at = given[-1] if given else None
         raise TrackerOptionError(f"{tracker}: {_option_names(str(exc))}", at) from None
@@ -322,14 +363,15 @@ def _replace_paths(config: Any, changes: Mapping[tuple[str, ...], object]) -> An
     return dataclasses.replace(config, **kw) if kw else config
 
 
-def longterm_values(config: LongTermConfig | None) -> dict[str, object]:
-    """Every ``longterm`` option of ``config`` (``None``: the layer off, with the defaults shown)."""
+def longterm_values(config: LongTermConfig | None, verifier: VerifierKind) -> dict[str, object]:
+    """Every ``longterm`` option of ``config`` with ``verifier`` (``None``: the layer off, with the
+    defaults of that verifier shown)."""
     from perception.tracking.longterm import LongTermConfig
 
-    shown = config if config is not None else LongTermConfig()
+    shown = config if config is not None else LongTermConfig().with_thresholds(verifier_thresholds(verifier))
     out: dict[str, object] = {}
     for name, (path, _) in LONGTERM_OPTIONS.items():
-        value: Any = config is not None
+        value: Any = verifier if name == "verifier" else config is not None
         if path:
             value = shown
             for part in path:

@@ -12,6 +12,7 @@ from typing import get_type_hints
 import numpy as np
 import pytest
 
+from flightsvc import trackers
 from flightsvc.trackers import (
     GROUPS,
     PRESETS,
@@ -28,7 +29,8 @@ from flightsvc.trackers import (
 from perception.tracking import PhaseTimed, Tracker
 from perception.tracking.fusion import FusionConfig, FusionTracker, OptionError, Range
 from perception.tracking.fusion_config import OPTION_GROUPS
-from perception.tracking.longterm import LongTermConfig, LongTermTracker
+from perception.tracking.longterm import LongTermConfig, LongTermTracker, NCCVerifier
+from perception.tracking.longterm.verifier_net import NetVerifier
 from perception.tracking.opencv import OpenCVTracker
 from perception.types import BoxPx, Frame, Observation, TrackState
 
@@ -76,7 +78,10 @@ def test_presets_are_todays_trackers() -> None:
         tracker = make_tracker(name + ":longterm.enabled=true")
         assert isinstance(tracker, LongTermTracker)
         local = _local(tracker)
-        assert local.config == preset_config(name) and tracker.config == LongTermConfig()
+        # the layer's defaults, with the default (NCC) verifier
+        assert local.config == preset_config(name)
+        assert isinstance(tracker.verifier, NCCVerifier)
+        assert tracker.config == LongTermConfig()
         assert (local.box_net is not None) == has_box_net, name
         assert tracker.name == local.name + "+lt"
         for bare in (make_tracker(name), make_tracker(name + ":longterm.enabled=false")):
@@ -176,20 +181,45 @@ def test_longterm_options_reach_the_layer() -> None:
                            "longterm.reposition=false,longterm.reposition_px=4,longterm.veto_local=false,"
                            "longterm.use_events=false")
     assert isinstance(tracker, LongTermTracker)
+    base = LongTermConfig()
     expected = dataclasses.replace(
-        LongTermConfig(), switcher=dataclasses.replace(LongTermConfig().switcher, patience=7), coast_frames=2,
+        base, switcher=dataclasses.replace(base.switcher, patience=7), coast_frames=2,
         accept_similarity=0.7, redetect_interval=3, cme=False, reposition=False, reposition_px=4.0,
         veto_local=False, use_events=False)
     assert tracker.config == expected
     assert not _local(tracker).defer_learning  # veto_local=false leaves the model update alone
     # the defaults are LongTermConfig's, not restated
     effective = effective_tracker_options("fusion")["longterm"]
-    d = LongTermConfig()
-    assert effective == {"enabled": False, "cme": d.cme, "reposition": d.reposition,
+    for verifier, thresholds in (("net", NetVerifier.thresholds), ("ncc", NCCVerifier.thresholds)):
+        d = LongTermConfig().with_thresholds(thresholds)
+        shown = effective_tracker_options(f"fusion:longterm.verifier={verifier}")["longterm"]
+        assert shown == {"enabled": False, "verifier": verifier, "cme": d.cme, "reposition": d.reposition,
                          "reposition_px": d.reposition_px, "veto_local": d.veto_local,
                          "patience": d.switcher.patience, "coast_frames": d.coast_frames,
+                         "low_similarity": d.switcher.min_similarity,
+                         "learn_similarity": d.gate.min_similarity,
                          "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
                          "use_events": d.use_events}
+    assert effective == effective_tracker_options("fusion:longterm.verifier=ncc")["longterm"]
+
+
+def test_the_verifier_choice_and_its_thresholds(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``longterm.verifier`` picks the verifier and, with it, the thresholds' defaults; thresholds
+    given win over the verifier's; without the shipped net the layer falls back to NCC and its
+    thresholds."""
+    ncc = make_tracker("fusion-random:longterm.enabled=true,longterm.verifier=ncc")
+    assert isinstance(ncc, LongTermTracker) and isinstance(ncc.verifier, NCCVerifier)
+    assert ncc.config.thresholds == NCCVerifier.thresholds == LongTermConfig().thresholds
+    assert ncc.config == make_tracker("fusion-random:longterm.enabled=true").config  # the default
+    given = make_tracker("fusion-random:longterm.enabled=true,longterm.verifier=net,"
+                         "longterm.low_similarity=0.2,longterm.learn_similarity=0.3")
+    assert isinstance(given, LongTermTracker) and isinstance(given.verifier, NetVerifier)
+    assert given.config.thresholds == dataclasses.replace(NetVerifier.thresholds, low=0.2, learn=0.3)
+    monkeypatch.setattr(trackers, "shipped_verifier", lambda: None)  # an install without the file
+    fallback = make_tracker("fusion-random:longterm.enabled=true,longterm.verifier=net,"
+                            "longterm.accept_similarity=0.9")
+    assert isinstance(fallback, LongTermTracker) and isinstance(fallback.verifier, NCCVerifier)
+    assert fallback.config.thresholds == dataclasses.replace(NCCVerifier.thresholds, accept=0.9)
 
 
 def test_typed_values_are_strict() -> None:
@@ -242,8 +272,9 @@ def test_typed_values_are_strict() -> None:
      r"longterm.accept_similarity=2 is out of range \[-1, 1\]"),
     ("fusion:longterm.coast_frames=5", "longterm.coast_frames",
      r"fusion: longterm.coast_frames \(5\) must be below longterm.patience \(5\)"),
-    ("fusion:longterm.verifier=ncc", "longterm.verifier",
-     "unknown option 'longterm.verifier'; longterm options: "),
+    ("fusion:longterm.verifier=mdnet", "longterm.verifier",
+     "longterm.verifier='mdnet' is not one of 'net', 'ncc'"),
+    ("fusion:longterm.verify=ncc", "longterm.verify", "unknown option 'longterm.verify'; longterm options: "),
 ])
 def test_bad_specs_name_the_problem(spec: str, key: str | None, message: str) -> None:
     with pytest.raises(ValueError, match=message):

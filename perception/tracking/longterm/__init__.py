@@ -1,8 +1,9 @@
 """The long-term layer (seed C): camera-motion estimation, switcher, gated updates, re-detection
 and a verifier slot around any local tracker; :class:`LongTermTracker` puts them together.
 
-Classical parts only (no learned weights); the learned verifier plugs in as a
-:class:`~perception.tracking.longterm.verifier.Verifier`.
+The parts here are classical; the learned verifier (:mod:`.verifier_net`, torch, imported on
+demand) plugs in as a :class:`~perception.tracking.longterm.verifier.Verifier` and declares its
+own :class:`SimilarityThresholds`.
 """
 
 from perception.tracking.longterm.layer import (
@@ -16,7 +17,7 @@ from perception.tracking.longterm.motion import CameraMotion, MotionConfig, Refe
 from perception.tracking.longterm.redetect import Candidate, RedetectConfig, ShapeLimits
 from perception.tracking.longterm.switcher import Evidence, SwitcherConfig, SwitcherState
 from perception.tracking.longterm.updater import SampleMemory, UpdateGate
-from perception.tracking.longterm.verifier import NCCVerifier, Verifier
+from perception.tracking.longterm.verifier import NCCVerifier, ObservesFrames, SimilarityThresholds, Verifier
 
 __all__ = [
     "CameraMotion",
@@ -27,12 +28,14 @@ __all__ = [
     "LongTermTracker",
     "MotionConfig",
     "NCCVerifier",
+    "ObservesFrames",
     "RedetectConfig",
     "ReferenceBuffer",
     "ReportsConfidence",
     "Repositionable",
     "SampleMemory",
     "ShapeLimits",
+    "SimilarityThresholds",
     "SwitcherConfig",
     "SwitcherState",
     "UpdateGate",

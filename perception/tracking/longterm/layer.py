@@ -45,6 +45,7 @@ tracker's does.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterator, Mapping
@@ -86,7 +87,7 @@ from perception.tracking.longterm.updater import (
     make_sample,
     should_update,
 )
-from perception.tracking.longterm.verifier import NCCVerifier, Verifier
+from perception.tracking.longterm.verifier import NCCVerifier, ObservesFrames, SimilarityThresholds, Verifier
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
 __all__ = ["GatedLearning", "LongTermConfig", "LongTermTracker", "ReportsConfidence", "Repositionable"]
@@ -156,8 +157,10 @@ class LongTermConfig:
     """Low-confidence frames reported ``COASTING`` (with the local box) before ``LOST`` (no box).
     Small on purpose: Anti-UAV accuracy rewards reporting absence, and the issue asks for "no
     target" on ≥ 90 % of absent frames."""
-    accept_similarity: float = 0.65
-    """Seed C's ``t^S``: the least verifier score for a candidate to re-initialise the tracker."""
+    accept_similarity: float = NCCVerifier.thresholds.accept
+    """Seed C's ``t^S``: the least verifier score for a candidate to re-initialise the tracker
+    (the defaults of this and of ``switcher``'s and ``gate``'s ``min_similarity`` are the NCC
+    verifier's; :meth:`with_thresholds` sets another verifier's)."""
     redetect_interval: int = 1
     """While searching, re-detect on every this-many-th frame (the others report ``LOST``)."""
     templates_per_pass: int = 2
@@ -184,6 +187,19 @@ class LongTermConfig:
             raise ValueError(f"coast_frames ({self.coast_frames}) must be below switcher.patience "
                              f"({self.switcher.patience})")
 
+    @property
+    def thresholds(self) -> SimilarityThresholds:
+        """The three similarity thresholds (switcher, update gate, re-detection) as one value."""
+        return SimilarityThresholds(self.switcher.min_similarity, self.gate.min_similarity,
+                                    self.accept_similarity)
+
+    def with_thresholds(self, thresholds: SimilarityThresholds) -> LongTermConfig:
+        """This config with a verifier's similarity thresholds (:attr:`Verifier.thresholds`)."""
+        return dataclasses.replace(
+            self, switcher=dataclasses.replace(self.switcher, min_similarity=thresholds.low),
+            gate=dataclasses.replace(self.gate, min_similarity=thresholds.learn),
+            accept_similarity=thresholds.accept)
+
 
 def to_gray(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     """A uint8 ``H x W`` view of a frame (BGR frames converted with OpenCV's weights)."""
@@ -195,7 +211,8 @@ def to_gray(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
 class LongTermTracker:
     """A :class:`~perception.tracking.base.Tracker` that wraps ``local`` in the long-term layer.
 
-    ``name`` is the local tracker's with ``+lt``. ``verifier`` defaults to :class:`NCCVerifier`.
+    ``name`` is the local tracker's with ``+lt``. ``verifier`` defaults to :class:`NCCVerifier`;
+    ``config`` to ``LongTermConfig()`` with the verifier's own similarity thresholds.
     After each :meth:`update`: :attr:`motion` (the CME estimate, ``None`` without a reference),
     :attr:`prior` (the reference box moved by it), :attr:`evidence` (``None`` on search frames),
     :attr:`searching`, :attr:`repositioned` (the box the local tracker was moved to before it
@@ -208,8 +225,9 @@ class LongTermTracker:
     def __init__(self, local: Tracker, config: LongTermConfig | None = None,
                  verifier: Verifier | None = None) -> None:
         self.local = local
-        self.config = config if config is not None else LongTermConfig()
         self.verifier: Verifier = verifier if verifier is not None else NCCVerifier()
+        self.config = (config if config is not None
+                       else LongTermConfig().with_thresholds(self.verifier.thresholds))
         self.name = f"{local.name}+lt"
         self._phases: dict[str, float] = {}
         self.last_phase_ms: Mapping[str, float] = self._phases
@@ -223,6 +241,9 @@ class LongTermTracker:
         if self.config.veto_local and isinstance(local, GatedLearning):
             local.defer_learning = True
             self._gated = local
+        self._observes: ObservesFrames | None = (
+            self.verifier if isinstance(self.verifier, ObservesFrames) else None)
+        """The verifier, when it scores clips and wants every frame."""
         self._movable: Repositionable | None = local if isinstance(local, Repositionable) else None
         """The local tracker, when its search can be moved."""
         self._local_box: BoxPx | None = None
@@ -276,6 +297,7 @@ class LongTermTracker:
         self._refs.clear()
         self._blind = gray is None or sample is None
         if gray is not None and sample is not None:
+            self._observe(gray, obs)
             self.verifier.initialize(gray, box)
             self._memory.reset(sample, 0)
             if self.config.cme:
@@ -292,6 +314,8 @@ class LongTermTracker:
         if obs.frame is None or self._blind:
             return self._frameless(obs)
         gray = to_gray(obs.frame.image)
+        with self._timed("verify"):
+            self._observe(gray, obs)
         with self._timed("cme"):
             mframe = self._camera_motion(gray)
         if self.searching:
@@ -323,6 +347,11 @@ class LongTermTracker:
         result = self._local_update(obs)
         self._settle(True)
         return result
+
+    def _observe(self, gray: npt.NDArray[np.uint8], obs: Observation) -> None:
+        """Show a clip verifier (:class:`~.verifier.ObservesFrames`) this frame and its events."""
+        if self._observes is not None:
+            self._observes.observe(gray, obs.events)
 
     def _settle(self, learn: bool) -> None:
         """Let a gated local tracker apply (``learn``) or drop this frame's model update."""

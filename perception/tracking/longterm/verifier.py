@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -25,10 +26,34 @@ import numpy.typing as npt
 from perception.boxes import clip_px
 from perception.events import EventPacket
 from perception.tracking.longterm.redetect import MIN_TEMPLATE_STD
-from perception.tracking.longterm.updater import Sample
+from perception.tracking.longterm.switcher import SwitcherConfig
+from perception.tracking.longterm.updater import Sample, UpdateGate
 from perception.types import BoxPx
 
-__all__ = ["NCCVerifier", "ObservesFrames", "Verifier"]
+__all__ = ["NCCVerifier", "ObservesFrames", "SimilarityThresholds", "Verifier"]
+
+
+@dataclass(frozen=True, slots=True)
+class SimilarityThresholds:
+    """The long-term layer's three thresholds on a verifier's score, in that verifier's units
+    (each verifier declares its own, :attr:`Verifier.thresholds`; ``LongTermConfig`` settings
+    override them).
+
+    ``low``: a local box scoring below it makes a low-confidence frame (the switcher's
+    ``min_similarity``). ``learn``: the least score for a frame to be learnt from (the update
+    gate's ``min_similarity``; at least ``low``). ``accept``: the least score for a re-detection
+    candidate to re-initialise the tracker (seed C's ``t^S``).
+    """
+
+    low: float
+    learn: float
+    accept: float
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in (self.low, self.learn, self.accept)):
+            raise ValueError(f"thresholds must be finite, got {self}")
+        if self.learn < self.low:
+            raise ValueError(f"learn ({self.learn}) must be >= low ({self.low})")
 
 
 @runtime_checkable
@@ -43,6 +68,10 @@ class Verifier(Protocol):
     """
 
     name: str
+
+    @property
+    def thresholds(self) -> SimilarityThresholds:
+        """The layer's default thresholds in this verifier's units."""
 
     def initialize(self, gray: npt.NDArray[np.uint8], box: BoxPx) -> None:
         """Start over on the init frame's box."""
@@ -84,7 +113,13 @@ class NCCVerifier:
     with no part inside the image, no usable sample or a flat crop scores 0 (no evidence).
     :meth:`initialize` and :meth:`learn` do nothing; the resampled samples are cached while the
     memory holds the same sample objects.
+
+    :attr:`thresholds`: the switcher's and update gate's own defaults (NCC 0.45 and 0.6) and 0.65
+    to re-acquire: the layer's settings since it was built with this verifier.
     """
+
+    thresholds: ClassVar[SimilarityThresholds] = SimilarityThresholds(
+        low=SwitcherConfig().min_similarity, learn=UpdateGate().min_similarity, accept=0.65)
 
     def __init__(self, size_px: int = 24, margin: float = 0.125) -> None:
         if size_px < 4:

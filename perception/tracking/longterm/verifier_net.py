@@ -47,6 +47,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -71,6 +72,7 @@ from perception.tracking.longterm._verifier_model import (
     loads_verifier,
 )
 from perception.tracking.longterm.updater import DEFAULT_MIN_CROP_PX, Sample, context_box
+from perception.tracking.longterm.verifier import SimilarityThresholds
 from perception.types import BoxPx
 
 __all__ = [
@@ -135,7 +137,12 @@ class NetVerifier:
     ``gray`` at :meth:`initialize`/:meth:`score` time without events. A verifier never observed
     with events runs frames-only. Deterministic: the sampling generator restarts from
     ``config.seed`` at every :meth:`initialize`. Torch runs with the caller's thread settings.
+
+    :attr:`thresholds` (probabilities): provisional, not yet chosen on a dev split (the registry's
+    default verifier is NCC; docs/NOTES.md).
     """
+
+    thresholds: ClassVar[SimilarityThresholds] = SimilarityThresholds(low=0.5, learn=0.6, accept=0.56)
 
     def __init__(self, net: VerifierNet, config: NetVerifierConfig | None = None) -> None:
         self.name = "net"

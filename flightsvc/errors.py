@@ -12,11 +12,17 @@ class FlightsvcError(Exception):
 
 
 class ConfigError(FlightsvcError):
-    """A configuration value is missing or invalid; ``key`` names it."""
+    """A configuration value is missing or invalid; ``key`` names it, ``source`` (when known) the
+    file it came from (the message then starts with it)."""
 
-    def __init__(self, key: str, message: str) -> None:
-        super().__init__(f"config {key}: {message}")
-        self.key = key
+    def __init__(self, key: str, message: str, *, source: str | None = None) -> None:
+        text = f"config {key}: {message}"
+        super().__init__(f"{source}: {text}" if source else text)
+        self.key, self.detail, self.source = key, message, source
+
+    def from_source(self, source: str) -> ConfigError:
+        """This error naming the file ``source`` (itself when it already names one)."""
+        return self if self.source else ConfigError(self.key, self.detail, source=source)
 
 
 class FileFormatError(FlightsvcError):

@@ -206,13 +206,17 @@ def _validate(cfg: Config) -> Config:
     return cfg
 
 
-def parse_config(text: str, *, source: str = "<string>", base_dir: Path | None = None) -> Config:
-    """Parse TOML text (``source`` names it in errors; relative paths join ``base_dir``)."""
+def parse_config(text: str, *, source: str | None = None, base_dir: Path | None = None) -> Config:
+    """Parse TOML text (``source``, when given, names it in every error; relative paths join
+    ``base_dir``)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("config", f"{source}: invalid TOML: {exc}") from None
-    return _decode(data, base_dir)
+        raise ConfigError("config", f"invalid TOML: {exc}", source=source) from None
+    try:
+        return _decode(data, base_dir)
+    except ConfigError as exc:
+        raise (exc.from_source(source) if source else exc) from None
 
 
 def load_config(path: str | Path | None = None) -> Config:
@@ -223,9 +227,9 @@ def load_config(path: str | Path | None = None) -> Config:
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError("config", f"cannot read {p}: {exc.strerror or exc}") from None
+        raise ConfigError("config", f"cannot read it: {exc.strerror or exc}", source=str(p)) from None
     except UnicodeDecodeError:
-        raise ConfigError("config", f"{p} is not UTF-8 text") from None
+        raise ConfigError("config", "not UTF-8 text", source=str(p)) from None
     return parse_config(text, source=str(p), base_dir=p.parent)
 
 

@@ -198,6 +198,25 @@ def test_override_errors_name_the_key(tmp_path: Path) -> None:
     assert ei.value.key == "config"
 
 
+@pytest.mark.parametrize(("text", "key"), [
+    ("[mavlink]\nsysid = 0", "mavlink.sysid"),  # a value the schema refuses
+    ("[mqtt]\npassword = 'p'", "mqtt.password"),  # a rule across keys
+    ("[tracker]\nname = 'nope'", "tracker.name"),  # a consumer's check
+    ("[mavlink\n", "config"),  # not TOML
+    (b"\xff\xfe", "config"),  # not UTF-8
+])
+def test_errors_from_a_file_name_the_file_and_the_key(tmp_path: Path, text: str | bytes, key: str) -> None:
+    path = tmp_path / "flight.toml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    with pytest.raises(ConfigError) as ei:
+        load_config(path)
+    assert ei.value.key == key and ei.value.source == str(path)
+    assert str(ei.value).startswith(f"{path}: config {key}: ")
+    with pytest.raises(ConfigError) as ei:
+        parse_config(path.read_text(errors="replace"))  # text alone: the key only
+    assert ei.value.source is None and str(ei.value).startswith(f"config {ei.value.key}: ")
+
+
 def test_dump_round_trips_and_hides_the_password(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text(FULL)

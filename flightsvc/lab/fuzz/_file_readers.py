@@ -137,8 +137,7 @@ READERS: Final[dict[str, Reader]] = {r.name: r for r in (
     Reader("RPG txt", make_rpg, _read_events, (FileFormatError,), syntax="text"),
     Reader("npz", make_npz, _read_events, (FileFormatError,)),
     Reader("tlog", make_tlog, _read_tlog, (FileFormatError,)),
-    Reader("config TOML", make_config, _read_config, (ConfigError,), syntax="toml",
-           names_file=False),
+    Reader("config TOML", make_config, _read_config, (ConfigError,), syntax="toml"),
     Reader("recording dir", make_recording, _read_recording, (FlightsvcError,), members=_REC_MEMBERS),
 )}
 """Every reader the sweep covers, by name."""

@@ -91,6 +91,9 @@ LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxy
     "patience": (("switcher", "patience"), _Count),
     "coast_frames": (("coast_frames",), Annotated[int, Range(0, 10_000)]),
     "low_similarity": (("switcher", "min_similarity"), _Similarity),
+    "agree": (("switcher", "agree"), bool),
+    "unsure_score": (("switcher", "unsure_score"), Annotated[float, Range(0.0, 1.0)]),
+    "unsure_psr": (("switcher", "unsure_psr"), Annotated[float, Range(0.0, 1000.0)]),
     "learn_similarity": (("gate", "min_similarity"), _Similarity),
     "accept_similarity": (("accept_similarity",), _Similarity),
     "redetect_interval": (("redetect_interval",), _Count),
@@ -101,7 +104,9 @@ LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxy
 ``switcher.patience`` (seed C's N = 5 low-confidence frames before re-detection);
 ``low_similarity`` (a local box below it makes a low frame), ``learn_similarity`` (the update
 gate's) and ``accept_similarity`` (seed C's ``t^S``) are in the verifier's units (NCC: -1..1, the
-net: 0..1) and default to the chosen verifier's own (``SimilarityThresholds``);
+net: 0..1) and default to the chosen verifier's own (``SimilarityThresholds``), as does ``agree``
+(a low similarity counts only when the local tracker is unsure too: its score below
+``unsure_score`` or its PSR below ``unsure_psr``);
 ``redetect_interval`` frames between re-detection passes while
 searching, ``coast_frames`` low frames reported COASTING before LOST; ``cme``, ``reposition``
 (``reposition_px``: least box-edge motion, pixels) and ``veto_local`` switch camera-motion

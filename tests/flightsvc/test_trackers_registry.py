@@ -179,11 +179,13 @@ def test_longterm_options_reach_the_layer() -> None:
     tracker = make_tracker("fusion-random:longterm.enabled=true,longterm.patience=7,longterm.coast_frames=2,"
                            "longterm.accept_similarity=0.7,longterm.redetect_interval=3,longterm.cme=false,"
                            "longterm.reposition=false,longterm.reposition_px=4,longterm.veto_local=false,"
-                           "longterm.use_events=false")
+                           "longterm.use_events=false,longterm.agree=true,longterm.unsure_score=0.4,"
+                           "longterm.unsure_psr=6")
     assert isinstance(tracker, LongTermTracker)
     base = LongTermConfig()
     expected = dataclasses.replace(
-        base, switcher=dataclasses.replace(base.switcher, patience=7), coast_frames=2,
+        base, switcher=dataclasses.replace(base.switcher, patience=7, agree=True, unsure_score=0.4,
+                                           unsure_psr=6.0), coast_frames=2,
         accept_similarity=0.7, redetect_interval=3, cme=False, reposition=False, reposition_px=4.0,
         veto_local=False, use_events=False)
     assert tracker.config == expected
@@ -196,7 +198,8 @@ def test_longterm_options_reach_the_layer() -> None:
         assert shown == {"enabled": False, "verifier": verifier, "cme": d.cme, "reposition": d.reposition,
                          "reposition_px": d.reposition_px, "veto_local": d.veto_local,
                          "patience": d.switcher.patience, "coast_frames": d.coast_frames,
-                         "low_similarity": d.switcher.min_similarity,
+                         "low_similarity": d.switcher.min_similarity, "agree": d.switcher.agree,
+                         "unsure_score": d.switcher.unsure_score, "unsure_psr": d.switcher.unsure_psr,
                          "learn_similarity": d.gate.min_similarity,
                          "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
                          "use_events": d.use_events}

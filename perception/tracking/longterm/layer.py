@@ -191,12 +191,13 @@ class LongTermConfig:
     def thresholds(self) -> SimilarityThresholds:
         """The three similarity thresholds (switcher, update gate, re-detection) as one value."""
         return SimilarityThresholds(self.switcher.min_similarity, self.gate.min_similarity,
-                                    self.accept_similarity)
+                                    self.accept_similarity, self.switcher.agree)
 
     def with_thresholds(self, thresholds: SimilarityThresholds) -> LongTermConfig:
         """This config with a verifier's similarity thresholds (:attr:`Verifier.thresholds`)."""
         return dataclasses.replace(
-            self, switcher=dataclasses.replace(self.switcher, min_similarity=thresholds.low),
+            self, switcher=dataclasses.replace(self.switcher, min_similarity=thresholds.low,
+                                               agree=thresholds.agree),
             gate=dataclasses.replace(self.gate, min_similarity=thresholds.learn),
             accept_similarity=thresholds.accept)
 

@@ -4,9 +4,11 @@ Pure and deterministic: the state is a frozen :class:`SwitcherState` and :func:`
 the next one; nothing else is kept.
 
 A frame is *low* when any of its :class:`Evidence` is below :class:`SwitcherConfig`'s threshold
-or not finite (NaN counts as low), or when the local tracker reported no box. The local tracker's
-PSR is optional (``None``: the tracker exposes none, e.g. OpenCV's wrappers); a ``None`` PSR is
-not checked, a NaN one is low.
+or not finite (NaN counts as low), or when the local tracker reported no box. With ``agree`` set,
+a low similarity alone is not enough: the local tracker must be unsure too (its score below
+``unsure_score`` or its PSR below ``unsure_psr``): the verifier and the DCF agree on the loss.
+The local tracker's PSR is optional (``None``: the tracker exposes none, e.g. OpenCV's
+wrappers); a ``None`` PSR is not checked, a NaN one is low.
 """
 
 from __future__ import annotations
@@ -50,7 +52,13 @@ class SwitcherConfig:
     min_psr: float = 3.0
     """A PSR below this is low (when the tracker reports one)."""
     min_similarity: float = 0.45
-    """A verifier similarity below this is low."""
+    """A verifier similarity below this is low (with ``agree``: only on an unsure frame)."""
+    agree: bool = False
+    """A low similarity makes a low frame only when the local tracker is unsure as well."""
+    unsure_score: float = 0.3
+    unsure_psr: float = 8.0
+    """With ``agree``: the local tracker is unsure below this score or this PSR (these sit above
+    ``min_score`` / ``min_psr``, which make a low frame on their own)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 1:
@@ -58,6 +66,8 @@ class SwitcherConfig:
         _check_finite("min_score", self.min_score)
         _check_finite("min_psr", self.min_psr)
         _check_finite("min_similarity", self.min_similarity)
+        _check_finite("unsure_score", self.unsure_score)
+        _check_finite("unsure_psr", self.unsure_psr)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,9 +87,14 @@ def is_low(evidence: Evidence, config: SwitcherConfig) -> bool:
     """Whether ``evidence`` is a low-confidence frame (module docstring)."""
     if not evidence.has_box:
         return True
-    if _below(evidence.score, config.min_score) or _below(evidence.similarity, config.min_similarity):
+    psr = evidence.psr
+    if _below(evidence.score, config.min_score) or (psr is not None and _below(psr, config.min_psr)):
         return True
-    return evidence.psr is not None and _below(evidence.psr, config.min_psr)
+    if not _below(evidence.similarity, config.min_similarity):
+        return False
+    if not config.agree:
+        return True
+    return _below(evidence.score, config.unsure_score) or (psr is not None and _below(psr, config.unsure_psr))
 
 
 def advance(state: SwitcherState, evidence: Evidence, config: SwitcherConfig) -> SwitcherState:

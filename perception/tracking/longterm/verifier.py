@@ -42,12 +42,14 @@ class SimilarityThresholds:
     ``low``: a local box scoring below it makes a low-confidence frame (the switcher's
     ``min_similarity``). ``learn``: the least score for a frame to be learnt from (the update
     gate's ``min_similarity``; at least ``low``). ``accept``: the least score for a re-detection
-    candidate to re-initialise the tracker (seed C's ``t^S``).
+    candidate to re-initialise the tracker (seed C's ``t^S``). ``agree``: a score below ``low``
+    makes a low frame only when the local tracker is unsure too (the switcher's ``agree``).
     """
 
     low: float
     learn: float
     accept: float
+    agree: bool = False
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(v) for v in (self.low, self.learn, self.accept)):

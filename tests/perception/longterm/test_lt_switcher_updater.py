@@ -44,6 +44,27 @@ def test_is_low(evidence: Evidence, low: bool) -> None:
     assert is_low(evidence, SW) is low
 
 
+AGREE = SwitcherConfig(agree=True)
+
+
+@pytest.mark.parametrize(("evidence", "low"), [
+    (Evidence(0.8, 10.0, 0.1), False),              # a low similarity alone: the DCF is sure
+    (Evidence(0.8, None, 0.1), False),              # ... and reports no PSR
+    (Evidence(0.2, 10.0, 0.1), True),               # ... but the score is unsure (< 0.3)
+    (Evidence(0.8, 5.0, 0.1), True),                # ... or the PSR is (< 8)
+    (Evidence(0.8, 10.0, math.nan), False),         # a NaN similarity is low, the DCF still sure
+    (Evidence(0.05, 10.0, 0.9), True),              # the DCF alone still makes a low frame
+    (Evidence(0.8, 2.0, 0.9), True),
+    (Evidence(0.2, 5.0, 0.9), False),               # unsure but the verifier is content
+    (Evidence(0.8, None, 0.9, has_box=False), True),
+    (Evidence(AGREE.unsure_score, AGREE.unsure_psr, 0.1), False),  # inclusive
+])
+def test_agree_needs_the_verifier_and_an_unsure_local_tracker(evidence: Evidence, low: bool) -> None:
+    assert is_low(evidence, AGREE) is low
+    if low:  # what agree calls low, the verifier alone calls low too
+        assert is_low(evidence, SW)
+
+
 def test_uncertain_after_patience_consecutive_low_frames() -> None:
     state = SwitcherState()
     for n in range(1, SW.patience):
@@ -73,7 +94,7 @@ def test_custom_patience_and_validation() -> None:
     one = SwitcherConfig(patience=1)
     assert advance(SwitcherState(), LOW, one).uncertain
     for bad in ({"patience": 0}, {"patience": True}, {"patience": 2.5}, {"min_psr": math.nan},
-                {"min_similarity": math.inf}):
+                {"min_similarity": math.inf}, {"unsure_score": math.nan}, {"unsure_psr": math.inf}):
         with pytest.raises(ValueError):  # noqa: PT011 - per-field messages
             SwitcherConfig(**bad)
 

@@ -299,18 +299,16 @@ issue's rule that nothing may get worse where nothing is lost. ``longterm.enable
 on (the ``longterm-dev``/``-check`` suites, the service's LOST/REDETECTED handling)."""
 
 
-DEFAULT_VERIFIER: VerifierKind = "ncc"
-"""The verifier of the long-term layer when ``longterm.verifier`` is not given: NCC, the one the
-layer's thresholds and evaluations were chosen with. The learned verifier (``net``) separates
-target from hard negatives far better on held-out clips (hdr-dev AUC 0.966 vs 0.611) but scores
-small, fast targets erratically from frame to frame (the smoke car, 11x12 px: 0.03 to 0.86 on
-consecutive visible frames), so its thresholds are not settled and it is opt-in (docs/NOTES.md)."""
+DEFAULT_VERIFIER: VerifierKind = "net"
+"""The verifier of the long-term layer when ``longterm.verifier`` is not given: the learned one.
+On ``longterm-dev`` the layer with it scores success AUC 0.412 against 0.277 with NCC (absence
+60 % vs 46.5 %, false re-acquisitions 18 vs 23); docs/NOTES.md, session 9."""
 
 
 def longterm_verifier(values: Mapping[str, tuple[str, object]]) -> VerifierKind:
     """The ``longterm.verifier`` in ``values`` (:data:`DEFAULT_VERIFIER` when not given)."""
     kind = values.get("longterm.verifier", ("", DEFAULT_VERIFIER))[1]
-    return "net" if kind == "net" else "ncc"
+    return "ncc" if kind == "ncc" else "net"
 
 
 def verifier_thresholds(kind: VerifierKind) -> SimilarityThresholds:

@@ -78,10 +78,10 @@ def test_presets_are_todays_trackers() -> None:
         tracker = make_tracker(name + ":longterm.enabled=true")
         assert isinstance(tracker, LongTermTracker)
         local = _local(tracker)
-        # the layer's defaults, with the default (NCC) verifier
+        # the layer's defaults, with the default (learned) verifier's thresholds
         assert local.config == preset_config(name)
-        assert isinstance(tracker.verifier, NCCVerifier)
-        assert tracker.config == LongTermConfig()
+        assert isinstance(tracker.verifier, NetVerifier)
+        assert tracker.config == LongTermConfig().with_thresholds(NetVerifier.thresholds)
         assert (local.box_net is not None) == has_box_net, name
         assert tracker.name == local.name + "+lt"
         for bare in (make_tracker(name), make_tracker(name + ":longterm.enabled=false")):
@@ -182,7 +182,7 @@ def test_longterm_options_reach_the_layer() -> None:
                            "longterm.use_events=false,longterm.agree=true,longterm.unsure_score=0.4,"
                            "longterm.unsure_psr=6")
     assert isinstance(tracker, LongTermTracker)
-    base = LongTermConfig()
+    base = LongTermConfig().with_thresholds(NetVerifier.thresholds)
     expected = dataclasses.replace(
         base, switcher=dataclasses.replace(base.switcher, patience=7, agree=True, unsure_score=0.4,
                                            unsure_psr=6.0), coast_frames=2,
@@ -203,7 +203,7 @@ def test_longterm_options_reach_the_layer() -> None:
                          "learn_similarity": d.gate.min_similarity,
                          "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
                          "use_events": d.use_events}
-    assert effective == effective_tracker_options("fusion:longterm.verifier=ncc")["longterm"]
+    assert effective == effective_tracker_options("fusion:longterm.verifier=net")["longterm"]
 
 
 def test_the_verifier_choice_and_its_thresholds(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -213,7 +213,8 @@ def test_the_verifier_choice_and_its_thresholds(monkeypatch: pytest.MonkeyPatch)
     ncc = make_tracker("fusion-random:longterm.enabled=true,longterm.verifier=ncc")
     assert isinstance(ncc, LongTermTracker) and isinstance(ncc.verifier, NCCVerifier)
     assert ncc.config.thresholds == NCCVerifier.thresholds == LongTermConfig().thresholds
-    assert ncc.config == make_tracker("fusion-random:longterm.enabled=true").config  # the default
+    assert ncc.config == make_tracker("fusion-random:longterm.enabled=true,longterm.agree=false,"
+                                      "longterm.low_similarity=0.45,longterm.accept_similarity=0.65").config
     given = make_tracker("fusion-random:longterm.enabled=true,longterm.verifier=net,"
                          "longterm.low_similarity=0.2,longterm.learn_similarity=0.3")
     assert isinstance(given, LongTermTracker) and isinstance(given.verifier, NetVerifier)

@@ -138,11 +138,14 @@ class NetVerifier:
     with events runs frames-only. Deterministic: the sampling generator restarts from
     ``config.seed`` at every :meth:`initialize`. Torch runs with the caller's thread settings.
 
-    :attr:`thresholds` (probabilities): provisional, not yet chosen on a dev split (the registry's
-    default verifier is NCC; docs/NOTES.md).
+    :attr:`thresholds` (probabilities), chosen on ``longterm-dev`` and hdr-val (docs/NOTES.md,
+    session 9): a local box below 0.5 is low only when the DCF is unsure too (``agree``; the net
+    scores small targets erratically), a candidate must score 0.98 to re-acquire (the net's
+    scores saturate: at 0.56 false re-acquisitions were 63 on longterm-dev, at 0.98 18).
     """
 
-    thresholds: ClassVar[SimilarityThresholds] = SimilarityThresholds(low=0.5, learn=0.6, accept=0.56)
+    thresholds: ClassVar[SimilarityThresholds] = SimilarityThresholds(low=0.5, learn=0.6, accept=0.98,
+                                                                      agree=True)
 
     def __init__(self, net: VerifierNet, config: NetVerifierConfig | None = None) -> None:
         self.name = "net"

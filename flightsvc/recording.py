@@ -458,8 +458,10 @@ def read_geolocation(directory: str | Path) -> RecordedGeo | None:
 
 
 def repair_recording(directory: str | Path) -> int:
-    """Make a recording cut off by a crash consistent: drop temp files, a torn last line, and
-    frames without a timestamp (or timestamps without a frame). Returns the frame count."""
+    """Make a recording cut off by a crash (or a full disk) consistent: drop temp files, a torn
+    last line, and frames without a timestamp (or timestamps without a frame); move an event file
+    that no longer opens to :data:`DAMAGED_EVENTS`. Needs no free space when the timestamps only
+    lose lines at the end. Returns the frame count."""
     d = Path(directory)
     frames_dir = d / "frames"
     for tmp in frames_dir.glob(".*.part"):
@@ -472,5 +474,27 @@ def repair_recording(directory: str | Path) -> int:
     n = min(len(frames), len(complete))
     for extra in frames[n:]:
         extra.unlink()
-    _atomic_write(ts_path, "".join(f"{ln}\n" for ln in complete[:n]))
+    kept = "".join(f"{ln}\n" for ln in complete[:n])
+    if text.startswith(kept) and ts_path.exists():
+        os.truncate(ts_path, len(kept.encode("utf-8")))  # in place: works on a full disk
+    else:
+        _atomic_write(ts_path, kept)
+    events = d / "events.h5"
+    if events.exists() and not _events_readable(events):
+        events.rename(d / DAMAGED_EVENTS)  # kept for forensics; the rest opens without it
     return n
+
+
+DAMAGED_EVENTS = "events.h5.damaged"
+"""Where :func:`repair_recording` moves an event file that no longer opens (a flush cut off by a
+full disk or a crash), so that the frames, tracks and telemetry still open as a sequence."""
+
+
+def _events_readable(path: Path) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return all(f"events/{c}" in f for c in ("t", "x", "y", "p"))
+    except (OSError, RuntimeError, ValueError):
+        return False

@@ -126,6 +126,7 @@ def health(st: ServiceStats, v: Vitals, records: Sequence[FrameRecord], frames: 
         "gimbal": ({"state": v.gimbal.state.name, "setpoints": v.gimbal.stats.setpoints_sent}
                    if v.gimbal is not None else None),
         "recorder_dropped": v.recorder.dropped if v.recorder is not None else 0,
+        "recorder_error": v.recorder.error if v.recorder is not None else None,
         **st.snapshot(),
     }
 

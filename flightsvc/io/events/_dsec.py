@@ -20,6 +20,8 @@ address): :class:`~flightsvc.errors.FileFormatError` at the byte where the file 
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import re
 from pathlib import Path
 from types import TracebackType
@@ -359,15 +361,36 @@ class DsecH5Writer:
             g.attrs["t0_us"], g.attrs["t1_us"] = t0_us, t1_us
 
     def flush(self) -> None:
-        """Write everything appended so far to disk; the file is then readable as it is."""
+        """Write everything appended so far to disk; the file is then readable as it is. A write
+        that fails (disk full: HDF5 reports it as a ``RuntimeError``) is an ``OSError``."""
         if not self.closed:
-            self._file.flush()
+            try:
+                self._file.flush()
+            except (OSError, RuntimeError) as exc:
+                raise self._write_error(exc) from None
 
     def close(self) -> None:
-        """Flush and close (idempotent)."""
-        if not self.closed:
+        """Flush and close (idempotent; closed even when the flush fails, which is an ``OSError``)."""
+        if self.closed:
+            return
+        try:
             self._file.flush()
-            self._file.close()
+        except (OSError, RuntimeError) as exc:
+            error = self._write_error(exc)
+            with contextlib.suppress(OSError, RuntimeError):
+                self._file.close()
+            raise error from None
+        self._file.close()
+
+    def _write_error(self, exc: BaseException) -> OSError:
+        """HDF5's failed write as an ``OSError`` with the system's reason (its message holds
+        ``errno = N, error message = '...'``)."""
+        text = str(exc)
+        code = re.search(r"errno = (\d+)", text)
+        reason = re.search(r"error message = '([^']*)'", text)
+        return OSError(int(code.group(1)) if code else errno.EIO,
+                       f"cannot write the events: {reason.group(1) if reason else text.splitlines()[0]}",
+                       str(self.path))
 
     def __enter__(self) -> DsecH5Writer:
         return self

@@ -5,18 +5,18 @@ wire, and an actuator on the fake link that has seen an ArduPilot quadrotor's he
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from concurrent.futures import Executor, Future
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flightsvc.drivers import CameraModel
+from flightsvc.drivers import CameraModel, SourceStalledError, SourceStats
 from flightsvc.service import ComponentConfig
 from flightsvc.service.act import Actuator, Outbox
 from mav_bridge import Codec
 from mav_bridge.messages import MavMessage
-from perception.types import Modality
+from perception.types import Frame, Modality
 
 W, H = 160, 120
 """The fake camera's image size."""
@@ -68,3 +68,25 @@ def fake_actuator(clock_us: Callable[[], int],
     for msg in received(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)):  # quadrotor, ArduPilot
         act.on_message(msg, clock_us(), clock_us(), live=True)
     return act, link
+
+
+class FakeSource:
+    """A frame source that yields ``frames`` (then stalls, with ``stall``)."""
+
+    name = "fake"
+
+    def __init__(self, frames: list[Frame], arrival_ns: int | None, stall: bool = False) -> None:
+        self._frames, self.frame_arrival_ns, self._stall = frames, arrival_ns, stall
+        self.stats = SourceStats()
+
+    async def __aenter__(self) -> FakeSource:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        return None
+
+    async def frames(self) -> AsyncIterator[Frame]:
+        for f in self._frames:
+            yield f
+        if self._stall:
+            raise SourceStalledError("frames", 2.0)

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
-from service_fakes import FakeLink, H, InlineExecutor, W, fake_actuator, received
+from service_fakes import FakeLink, FakeSource, H, InlineExecutor, W, fake_actuator, received
 
-from flightsvc.drivers import DriverError, SourceStalledError, SourceStats
+from flightsvc.drivers import DriverError, SourceStats
 from flightsvc.recording import CommandKind
 from flightsvc.service.act import Actuator, Outbox
 from flightsvc.service.observe import Intake
@@ -200,24 +200,6 @@ def test_outbox_times_the_first_status_after_a_result_once() -> None:
 
 # ------------------------------------------------------------------------------ observe
 
-class FakeSource:
-    name = "fake"
-
-    def __init__(self, frames: list[Frame], arrival_ns: int | None, stall: bool = False) -> None:
-        self._frames, self.frame_arrival_ns, self._stall = frames, arrival_ns, stall
-        self.stats = SourceStats()
-
-    async def __aenter__(self) -> FakeSource:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        return None
-
-    async def frames(self) -> AsyncIterator[Frame]:
-        for f in self._frames:
-            yield f
-        if self._stall:
-            raise SourceStalledError("frames", 2.0)
 
 
 def test_intake_times_the_hand_off_from_the_driver_slot() -> None:

@@ -13,20 +13,30 @@ reader tasks and closes the socket.
 * ``serial``: a POSIX tty opened raw (8N1, no flow control) at the configured baud with
   :mod:`termios`, read through ``loop.add_reader``; writes that would block are dropped and
   counted (a telemetry radio that cannot keep up must not stall the loop).
+
+Link loss: the link must open at the start (a wrong URL or an absent device is an error then).
+Once up, a ``tcpout`` connection that the peer closes or resets is reconnected, and a serial
+device that fails (unplugged: ``EIO``) is reopened by its path (a udev ``/dev/serial/by-id``
+name survives re-plugging), with exponential back-off (0.1 s doubling to 5 s; counted in
+``stats.reconnects``). While a link is down, :meth:`MavlinkTransport.send` drops and counts
+(``tx_dropped_link_down``). ``tcpin`` keeps listening and takes the next client; UDP has no
+connection to lose (``udpin`` answers whoever spoke last).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import logging
 import os
 import termios
 import time
 import tty
+from collections.abc import Coroutine
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Self
+from typing import Any, Self
 
 from mav_bridge.codec import Codec
 from mav_bridge.link import LinkConfig, LinkKind, SerialConfig
@@ -48,6 +58,13 @@ class TransportStats:
     tx_dropped_serial_busy: int = 0
     serial_errors: int = 0
     connections: int = 0
+    reconnects: int = 0
+    tx_dropped_link_down: int = 0
+
+
+RECONNECT_FIRST_S = 0.1
+RECONNECT_MAX_S = 5.0
+"""Back-off between reconnection attempts: the first wait, doubled up to this."""
 
 
 class _Udp(asyncio.DatagramProtocol):
@@ -78,6 +95,7 @@ class MavlinkTransport:
         self._server: asyncio.Server | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._serial_fd: int | None = None
+        self._closing = False
 
     # ------------------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> Self:
@@ -108,6 +126,7 @@ class MavlinkTransport:
         await self.close()
 
     async def close(self) -> None:
+        self._closing = True
         if self._server is not None:
             self._server.close()
         for task in self._tasks:
@@ -164,9 +183,16 @@ class MavlinkTransport:
                 written = os.write(self._serial_fd, data)
             except BlockingIOError:
                 written = 0
+            except OSError as exc:  # unplugged between two reads
+                self._serial_failed(exc)
+                self.stats.tx_dropped_link_down += 1
+                return False
             if written != len(data):
                 self.stats.tx_dropped_serial_busy += 1
                 return False
+        elif self._reconnects():
+            self.stats.tx_dropped_link_down += 1
+            return False
         else:
             self.stats.tx_dropped_no_peer += 1
             return False
@@ -215,25 +241,84 @@ class MavlinkTransport:
         logger.info("TCP client %s connected to %s", writer.get_extra_info("peername"), self.config.url)
         self._attach_stream(reader, writer)
 
+    @property
+    def link_up(self) -> bool:
+        """Whether the link can carry data now (UDP and a listening ``tcpin``: always)."""
+        if isinstance(self.config, SerialConfig):
+            return self._serial_fd is not None
+        if self.config.kind is LinkKind.TCP_OUT:
+            return self._writer is not None and not self._writer.is_closing()
+        return True
+
+    def _reconnects(self) -> bool:
+        return isinstance(self.config, SerialConfig) or self.config.kind is LinkKind.TCP_OUT
+
     def _on_serial_readable(self) -> None:
         assert self._serial_fd is not None
         try:
             data = os.read(self._serial_fd, _READ_CHUNK)
         except BlockingIOError:
             return
-        except OSError as exc:  # device unplugged: stop reading, keep the service alive
-            logger.error("serial link %s failed: %s", self.config.url, exc)  # noqa: TRY400
-            asyncio.get_running_loop().remove_reader(self._serial_fd)
-            self.stats.serial_errors += 1
+        except OSError as exc:  # device unplugged (EIO): close it, keep the service alive, reopen
+            self._serial_failed(exc)
             return
-        if data:
-            self._deliver(data, datagram=False)
+        if not data:  # readable with nothing to read: the line hung up (a pty's other end closed)
+            self._serial_failed(OSError(errno.EIO, "the device hung up"))
+            return
+        self._deliver(data, datagram=False)
+
+    def _serial_failed(self, exc: OSError) -> None:
+        fd, self._serial_fd = self._serial_fd, None
+        if fd is None:
+            return
+        logger.error("serial link %s failed: %s; reopening it", self.config.url, exc)
+        self.stats.serial_errors += 1
+        asyncio.get_running_loop().remove_reader(fd)
+        with contextlib.suppress(OSError):
+            os.close(fd)
+        self._spawn(self._reconnect(), "mavlink-reconnect")
+
+    def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> None:
+        if self._closing:
+            coro.close()
+            return
+        task = asyncio.create_task(coro, name=f"{name} {self.config.url}")
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _reconnect(self) -> None:
+        """Reopen the serial device or the TCP connection, backing off between attempts."""
+        cfg, delay = self.config, RECONNECT_FIRST_S
+        while not self._closing:
+            await asyncio.sleep(delay)
+            try:
+                if isinstance(cfg, SerialConfig):
+                    self._serial_fd = _open_serial(cfg)
+                    asyncio.get_running_loop().add_reader(self._serial_fd, self._on_serial_readable)
+                else:
+                    reader, writer = await asyncio.open_connection(cfg.host, cfg.port)
+                    self._attach_stream(reader, writer)
+            except (OSError, termios.error) as exc:
+                logger.debug("reconnecting %s: %s (next try in %.1f s)", cfg.url, exc, delay)
+                delay = min(delay * 2.0, RECONNECT_MAX_S)
+                continue
+            self.stats.reconnects += 1
+            logger.info("MAVLink link %s is back", cfg.url)
+            return
 
     async def _read_loop(self, reader: asyncio.StreamReader) -> None:
         while True:
-            data = await reader.read(_READ_CHUNK)
+            try:
+                data = await reader.read(_READ_CHUNK)
+            except ConnectionError as exc:  # reset by the peer
+                logger.warning("MAVLink TCP link %s lost: %s", self.config.url, exc)
+                data = b""
             if not data:
                 logger.info("MAVLink TCP peer closed %s", self.config.url)
+                if self._writer is not None:
+                    self._writer.close()
+                if self.config.kind is LinkKind.TCP_OUT:
+                    self._spawn(self._reconnect(), "mavlink-reconnect")
                 return
             self._deliver(data, datagram=False)
 

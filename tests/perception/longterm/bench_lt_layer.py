@@ -37,12 +37,13 @@ class Replay:
 
     def __init__(self) -> None:
         self.box = BoxPx(0.0, 0.0, 1.0, 1.0)
+        self.score = 1.0
 
     def initialize(self, obs: Observation, box: BoxPx) -> None:
         self.box = box
 
     def update(self, obs: Observation) -> TrackResult:
-        return TrackResult(obs.t_us, self.box, 1.0, TrackState.TRACKING)
+        return TrackResult(obs.t_us, self.box, self.score, TrackState.TRACKING)
 
 
 def _stats(ms: list[float]) -> str:
@@ -55,6 +56,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--passes", type=int, default=40)
+    parser.add_argument("--verifier", choices=("ncc", "net"), default="ncc",
+                        help="net: the shipped learned verifier (torch on --threads threads)")
     args = parser.parse_args()
     cv2.setNumThreads(args.threads)
     rng = np.random.default_rng(0)
@@ -74,7 +77,18 @@ def main() -> None:
         return Observation(t, Frame(t, bgr, Modality.RGB), events)
 
     local = Replay()
-    lt = LongTermTracker(local)
+    if args.verifier == "net":
+        import torch
+
+        from flightsvc.trackers import shipped_verifier
+        from perception.tracking.longterm.verifier_net import NetVerifier
+
+        torch.set_num_threads(args.threads)
+        net = shipped_verifier()
+        assert net is not None, "no shipped verifier weights"
+        lt = LongTermTracker(local, verifier=NetVerifier(net))
+    else:
+        lt = LongTermTracker(local)
     img, box = view(0, True)
     lt.initialize(obs(0, img), box)
     tracking: list[float] = []
@@ -89,7 +103,8 @@ def main() -> None:
         assert r.state is TrackState.TRACKING, (i, r)
         for name, ms in lt.last_phase_ms.items():
             phases.setdefault(name, []).append(ms)
-    print(f"cv2 threads {cv2.getNumThreads()}, frames {W}x{H} BGR, target {SIZE}px, memory {len(lt._memory)}")
+    print(f"verifier {lt.verifier.name}, cv2 threads {cv2.getNumThreads()}, frames {W}x{H} BGR, "
+          f"target {SIZE}px, memory {len(lt._memory)}")
     print(f"not re-detecting, whole update (local tracker free): {_stats(tracking[10:])}")
     for name, values in phases.items():
         print(f"    {name:8s} {_stats(values[10:])}")
@@ -99,7 +114,8 @@ def main() -> None:
     ev = make_events(np.sort(rng.integers(0, 33_333, n_ev)), rng.integers(0, W, n_ev),
                      rng.integers(0, H, n_ev), rng.choice([-1, 1], n_ev))
     packet = EventPacket(ev, W, H, 0, 33_333)
-    local.box = BoxPx(20.0, 20.0, SIZE, SIZE)  # the local tracker now sits on background
+    local.box = BoxPx(20.0, 20.0, SIZE, SIZE)  # the local tracker now sits on background, unsure
+    local.score = 0.05
     i = args.frames
     for label, events in (("frames only", None), ("with 20k events", packet)):
         passes: list[float] = []

@@ -95,32 +95,67 @@ def _tmpfs(path: Path, size: str) -> Iterator[Path]:
 NEEDS_TMPFS = pytest.mark.skipif(not _can_mount_tmpfs(), reason="mounting a small tmpfs needs root on Linux")
 
 
+def _health_error(rec: RecorderThread) -> object:
+    """What the service's health message says about the recorder."""
+    vitals = Vitals(source=FakeSource([], arrival_ns=None), codec=Codec(1, 100),  # type: ignore[arg-type]
+                    frame_errors=0, last=None, perception_cpu_s=0.0, recorder=rec)
+    return health(ServiceStats(), vitals, [], 0)["recorder_error"]
+
+
 @NEEDS_TMPFS
 def test_the_recorder_stops_cleanly_before_the_disk_is_full(tmp_path: Path) -> None:
-    """With space kept in reserve everything is flushed: frames and events open."""
-    with _tmpfs(tmp_path / f"disk-{uuid.uuid4().hex[:6]}", "2m") as disk:
+    """With space kept in reserve everything is flushed: frames and events open; health says why
+    the recording stopped; a frame after the stop is counted, not written."""
+    with _tmpfs(tmp_path / f"disk-{uuid.uuid4().hex[:6]}", "3m") as disk:
         directory = disk / "flight"
-        rec = _record_until_full(directory, 60, min_free_bytes=600_000)  # ~1.7 MB of frames
-        observations = _check_stopped_cleanly(directory, rec.error, rec.not_recorded, 60, "disk almost full")
+        result, _ = _record_in_a_child(directory, tmp_path / "result.json", events=True,
+                                       min_free_bytes=1_800_000)
+        observations = _check_stopped_cleanly(directory, str(result["error"]), int(result["not_recorded"]),
+                                              60, "disk almost full")
+        assert result["health_error"] == result["error"]
         assert (directory / "events.h5").exists() and not (directory / DAMAGED_EVENTS).exists()
         assert all(o.events is not None for o in observations)
         assert sum(len(o.events.events) for o in observations if o.events is not None) > 0
-        rec.frame(next(_items(1)))  # a call after the stop neither raises nor records
-        assert rec.not_recorded > 0
-        vitals = Vitals(source=FakeSource([], arrival_ns=None), codec=Codec(1, 100),  # type: ignore[arg-type]
-                        frame_errors=0, last=None, perception_cpu_s=0.0, recorder=rec)
-        assert health(ServiceStats(), vitals, [], 0)["recorder_error"] == rec.error  # reported
 
 
 @NEEDS_TMPFS
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # h5py's dealloc noise
 def test_a_full_disk_stops_the_recording_with_what_was_written_readable(tmp_path: Path) -> None:
     """No reserve: the writes hit ENOSPC. The event file's last flush is cut off, so it is moved
-    aside; frames, tracks and telemetry open."""
+    aside; frames, tracks and telemetry open. In a child process: HDF5 cut off by a full disk
+    leaves the library's state broken for the rest of the process (later HDF5 calls crashed)."""
     with _tmpfs(tmp_path / f"disk-{uuid.uuid4().hex[:6]}", "1m") as disk:
         directory = disk / "flight"
-        rec = _record_until_full(directory, 60)
-        _check_stopped_cleanly(directory, rec.error, rec.not_recorded, 60, "No space left on device")
+        result, stderr = _record_in_a_child(directory, tmp_path / "result.json", events=True)
+        _check_stopped_cleanly(directory, str(result["error"]), int(result["not_recorded"]), 60,
+                               "No space left on device")
+        assert (directory / DAMAGED_EVENTS).exists()
+        assert stderr.count("recording stopped") == 1  # logged, once
+
+
+def _record_in_a_child(directory: Path, out: Path, *, events: bool, fsize_limit: int | None = None,
+                       min_free_bytes: int = 0) -> tuple[dict[str, object], str]:
+    """Run :func:`_record_until_full` in a child process (optionally under ``RLIMIT_FSIZE``);
+    its result and its stderr."""
+    script = textwrap.dedent(f"""
+        import json, resource, sys
+        sys.path[:0] = {[str(Path(__file__).parent), str(Path.cwd())]!r}
+        from pathlib import Path
+        from test_recorder_faults import _health_error, _items, _record_until_full
+        limit = {fsize_limit!r}
+        hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
+        if limit is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+        rec = _record_until_full(Path({str(directory)!r}), 60, {min_free_bytes!r}, events={events!r})
+        if limit is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))
+        rec.frame(next(_items(1)))  # after the stop: neither raises nor records
+        Path({str(out)!r}).write_text(json.dumps({{"error": rec.error, "not_recorded": rec.not_recorded,
+                                                  "health_error": _health_error(rec)}}))
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert out.exists(), done.stderr[-2000:]
+    return json.loads(out.read_text()), done.stderr
 
 
 def test_a_file_size_limit_stops_the_recording_the_same_way(tmp_path: Path) -> None:
@@ -129,23 +164,8 @@ def test_a_file_size_limit_stops_the_recording_the_same_way(tmp_path: Path) -> N
     the limit does not reach the test run; frames only (HDF5 cut off by EFBIG crashed the child at
     exit: the event file's case is the tmpfs tests')."""
     directory = tmp_path / "flight"
-    out = tmp_path / "result.json"
-    script = textwrap.dedent(f"""
-        import json, resource, sys
-        sys.path[:0] = {[str(Path(__file__).parent), str(Path.cwd())]!r}
-        from pathlib import Path
-        from test_recorder_faults import _record_until_full
-        hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
-        resource.setrlimit(resource.RLIMIT_FSIZE, (30_000, hard))  # frames past ~half noise
-        rec = _record_until_full(Path({str(directory)!r}), 60, events=False)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))
-        Path({str(out)!r}).write_text(json.dumps({{"error": rec.error, "not_recorded": rec.not_recorded}}))
-    """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
-                          check=False)
-    assert done.returncode == 0, done.stderr[-2000:]
-    result = json.loads(out.read_text())
-    assert "recording stopped" in done.stderr  # logged, once
-    assert done.stderr.count("recording stopped") == 1
-    _check_stopped_cleanly(directory, result["error"], result["not_recorded"], 60, "File too large")
+    result, stderr = _record_in_a_child(directory, tmp_path / "result.json", events=False,
+                                        fsize_limit=30_000)  # frames past ~half noise
+    assert stderr.count("recording stopped") == 1  # logged, once
+    _check_stopped_cleanly(directory, str(result["error"]), int(result["not_recorded"]), 60, "File too large")
     assert (directory / "telemetry.tlog").stat().st_size > 0

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from flightsvc.mqtt import MqttPublisher
     from flightsvc.service.recorder import RecorderThread
     from flightsvc.service.video import VideoThread
+    from mav_bridge.transport import MavlinkTransport
 
 __all__ = ["HEARTBEAT_FRESH_S", "DropWatch", "Vitals", "collect_stats", "health", "mqtt_commands"]
 
@@ -56,6 +57,8 @@ class Vitals:
     tracker_errors: int = 0
     video: VideoThread | None = None
     """The served stream's encoder thread (``[video] mode = "serve"``)."""
+    link: MavlinkTransport | None = None
+    """The MAVLink transport, once open (its reconnections and link-down drops)."""
 
     @property
     def tracker_state(self) -> TrackState:
@@ -77,6 +80,9 @@ def collect_stats(st: ServiceStats, v: Vitals, *, now_ns: int | None = None) -> 
     st.set_counter("mavlink_bad_crc", codec.bad_crc)
     st.set_counter("mavlink_garbage_bytes", codec.garbage_bytes)
     st.set_counter("mavlink_unsigned_refused", codec.unsigned_refused)
+    if v.link is not None:
+        st.set_counter("mavlink_reconnects", v.link.stats.reconnects)
+        st.set_counter("mavlink_link_down_dropped", v.link.stats.tx_dropped_link_down)
     if v.recorder is not None:
         st.set_counter("recorder_dropped", v.recorder.dropped)
         st.set_queue_depth("recorder", v.recorder.depth)
@@ -122,7 +128,9 @@ def health(st: ServiceStats, v: Vitals, records: Sequence[FrameRecord], frames: 
                    "events_dropped": src.events_dropped},
         "mavlink": {"decoded": codec.decoded, "bad_crc": codec.bad_crc,
                     "garbage_bytes": codec.garbage_bytes, "unsigned_refused": codec.unsigned_refused,
-                    "autopilot_seen": v.autopilot_seen},
+                    "autopilot_seen": v.autopilot_seen,
+                    "link_up": v.link.link_up if v.link is not None else None,
+                    "reconnects": v.link.stats.reconnects if v.link is not None else 0},
         "gimbal": ({"state": v.gimbal.state.name, "setpoints": v.gimbal.stats.setpoints_sent}
                    if v.gimbal is not None else None),
         "recorder_dropped": v.recorder.dropped if v.recorder is not None else 0,

@@ -211,7 +211,7 @@ class FlightService(Lifecycle):
             link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
             gimbal=act.gimbal if act is not None else None,
             autopilot_seen=act is not None and act.component.autopilot is not None,
-            tracker_errors=self.perceiver.failures, video=self._screens.video)
+            tracker_errors=self.perceiver.failures, video=self._screens.video, link=self._link)
 
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""

@@ -56,6 +56,8 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
     "mavlink_bad_crc": "MAVLink frames with a bad checksum, length or header.",
     "mavlink_garbage_bytes": "Bytes skipped while looking for a MAVLink frame.",
     "mavlink_unsigned_refused": "Unsigned MAVLink frames refused while signing is on.",
+    "mavlink_reconnects": "MAVLink links (TCP, serial) reopened after they were lost.",
+    "mavlink_link_down_dropped": "MAVLink messages not sent because the link was down.",
     "mqtt_published": "MQTT messages handed to the broker connection.",
     "mqtt_dropped": "Outgoing MQTT messages discarded (queue full or lost in flight).",
     "mqtt_reconnects": "MQTT connections re-established after the first.",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Callable
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from flightsvc.service.publish import Vitals, collect_stats, health
 from flightsvc.stats import ServiceStats
 from mav_bridge import Codec
 from mav_bridge.messages import MsgId
+from mav_bridge.transport import TransportStats
 from perception.types import BoxPx, Frame, Modality, Observation, TrackResult, TrackState
 
 
@@ -248,6 +250,13 @@ def test_health_reports_the_parts() -> None:
     assert stats.counter("frames_dropped") == 3
     collect_stats(stats, v, now_ns=10 * 10**9)  # 10 s old: down
     assert health(stats, v, [], 0)["links"] == {"mavlink": False}
+    assert health(stats, v, [], 0)["mavlink"]["link_up"] is None  # no transport yet
+    # a TCP/serial transport that lost its link twice and dropped 3 messages meanwhile
+    v.link = SimpleNamespace(link_up=False, stats=TransportStats(reconnects=2, tx_dropped_link_down=3))  # type: ignore[assignment]
+    collect_stats(stats, v, now_ns=10 * 10**9)
+    doc = health(stats, v, [], 0)
+    assert doc["mavlink"]["link_up"] is False and doc["mavlink"]["reconnects"] == 2
+    assert stats.counter("mavlink_reconnects") == 2 and stats.counter("mavlink_link_down_dropped") == 3
 
 
 def test_a_tracker_that_times_its_phases_feeds_the_voxelise_stage() -> None:

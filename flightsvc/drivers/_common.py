@@ -40,6 +40,8 @@ class QueuedSource:
         self._frame_slot: LatestFrame[Frame] | None = None
         self._event_queue: BoundedEvents | None = None
         self._task: asyncio.Task[None] | None = None
+        self._before = SourceStats()
+        """What the queues counted before the last :meth:`restart`."""
 
     # ------------------------------------------------------------------ the Source protocol
 
@@ -60,13 +62,13 @@ class QueuedSource:
 
     @property
     def stats(self) -> SourceStats:
-        f, e = self._frame_slot, self._event_queue
+        f, e, b = self._frame_slot, self._event_queue, self._before
         return SourceStats(
-            frames_received=f.received if f is not None else 0,
-            frames_dropped=f.dropped if f is not None else 0,
-            event_packets_received=e.received if e is not None else 0,
-            event_packets_dropped=e.dropped if e is not None else 0,
-            events_dropped=e.dropped_units if e is not None else 0,
+            frames_received=b.frames_received + (f.received if f is not None else 0),
+            frames_dropped=b.frames_dropped + (f.dropped if f is not None else 0),
+            event_packets_received=b.event_packets_received + (e.received if e is not None else 0),
+            event_packets_dropped=b.event_packets_dropped + (e.dropped if e is not None else 0),
+            events_dropped=b.events_dropped + (e.dropped_units if e is not None else 0),
         )
 
     @property
@@ -92,6 +94,26 @@ class QueuedSource:
             await self._stop()
         finally:
             await self._close()
+
+    @property
+    def restartable(self) -> bool:
+        """Whether :meth:`restart` can help (a live device); ``False`` here, drivers say."""
+        return False
+
+    async def restart(self) -> None:
+        """Close the device and open it again inside the same ``async with`` (after a failure or
+        a stall); the counters carry on. Iterators taken before end; take new ones. Raises what
+        :meth:`_open` raises while the device is still away (the source stays closed: call again)."""
+        self._slot()
+        await self._stop()
+        await self._close()
+        self._end_streams(None)
+        self._before = self.stats
+        self._frame_slot = LatestFrame(f"{self.driver_name} frames")
+        self._event_queue = (BoundedEvents(self._event_capacity, f"{self.driver_name} events")
+                             if self._with_events else None)
+        await self._open()
+        self._start()
 
     def _start(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"driver:{self.driver_name}")

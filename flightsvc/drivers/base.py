@@ -66,6 +66,7 @@ __all__ = [
     "EventSource",
     "FrameSource",
     "GimbalFollower",
+    "RestartableSource",
     "Role",
     "Source",
     "SourceStats",
@@ -219,6 +220,19 @@ class ArrivalTimedSource(Protocol):
     def frame_arrival_ns(self) -> int | None:
         """``time.monotonic_ns()`` at which the frame ``frames()`` yielded last arrived from the
         camera (``None``: none yet)."""
+        ...
+
+
+@runtime_checkable
+class RestartableSource(Protocol):
+    """A live source that can close its device and open it again inside its ``async with``
+    (``restartable`` false for one that cannot be helped by it: a file replay, a simulation)."""
+
+    @property
+    def restartable(self) -> bool: ...
+
+    async def restart(self) -> None:
+        """Reopen the device; raises while it is still away. Iterators taken before end."""
         ...
 
 

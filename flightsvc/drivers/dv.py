@@ -62,6 +62,11 @@ class DvSource(ThreadedSource):
         self._want_frames = frames
         self._camera: Any = None
 
+    @property
+    def restartable(self) -> bool:
+        """A live camera: reopened after it fails or stalls (unplugged and plugged back)."""
+        return True
+
     async def _open(self) -> None:
         dv = _import_dv()
         found = list(dv.io.camera.discover())

@@ -115,6 +115,11 @@ class OpenCVSource(ThreadedSource):
         fps = requested or self._reported_fps or 30.0
         return CameraModel.from_hfov(first.width, first.height, self.hfov_deg, fps, first.modality)
 
+    @property
+    def restartable(self) -> bool:
+        """A device, stream or pipeline can be reopened after it fails; a file cannot be helped."""
+        return self.input.live
+
     def _describe(self) -> str:
         inp = self.input
         if inp.kind is InputKind.DEVICE:

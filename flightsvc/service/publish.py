@@ -59,6 +59,9 @@ class Vitals:
     """The served stream's encoder thread (``[video] mode = "serve"``)."""
     link: MavlinkTransport | None = None
     """The MAVLink transport, once open (its reconnections and link-down drops)."""
+    source_down: str | None = None
+    """Why the frame source is away while it is being restarted."""
+    source_restarts: int = 0
 
     @property
     def tracker_state(self) -> TrackState:
@@ -125,7 +128,8 @@ def health(st: ServiceStats, v: Vitals, records: Sequence[FrameRecord], frames: 
         "source": {"name": v.source.name, "frames_received": src.frames_received,
                    "frames_dropped": src.frames_dropped,
                    "event_packets_dropped": src.event_packets_dropped,
-                   "events_dropped": src.events_dropped},
+                   "events_dropped": src.events_dropped, "down": v.source_down,
+                   "restarts": v.source_restarts},
         "mavlink": {"decoded": codec.decoded, "bad_crc": codec.bad_crc,
                     "garbage_bytes": codec.garbage_bytes, "unsigned_refused": codec.unsigned_refused,
                     "autopilot_seen": v.autopilot_seen,

@@ -119,7 +119,7 @@ class FlightService(Lifecycle):
         self.stats = ServiceStats()
         """Latency histograms, counters, gauges and CPU time (:mod:`flightsvc.stats`)."""
         self.stats.add_collector(lambda: collect_stats(self.stats, self._vitals()))
-        self.intake = Intake(source, self.stats)
+        self.intake = Intake(source, self.stats, on_down=self._source_down)
         self.events = self.intake.events
         self.perceiver = Perceiver(config.tracker, tracker_factory, self.stats,
                                    threads=config.perception_threads, enhancer=enhancer)
@@ -211,7 +211,16 @@ class FlightService(Lifecycle):
             link_configured=self.link_config is not None, autopilot_hb_ns=self._autopilot_hb_ns,
             gimbal=act.gimbal if act is not None else None,
             autopilot_seen=act is not None and act.component.autopilot is not None,
-            tracker_errors=self.perceiver.failures, video=self._screens.video, link=self._link)
+            tracker_errors=self.perceiver.failures, video=self._screens.video, link=self._link,
+            source_down=self.intake.down, source_restarts=self.intake.restarts)
+
+    def _source_down(self, reason: str) -> None:  # noqa: ARG002 - the intake logged it
+        """The camera failed and is being restarted: no picture, so the track ends with ERROR
+        (tracking status, gimbal released); the operator commands again once it is back."""
+        if self._act is None:
+            return
+        self.perceiver.command(None)
+        self._act.track_failed(self._clock())
 
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""
@@ -242,6 +251,7 @@ class FlightService(Lifecycle):
             await stack.enter_async_context(self.source)
             stream = self.intake.stream()
             stack.push_async_callback(stream.aclose)
+            stack.push_async_callback(self.intake.aclose)
             first = await self.intake.next(stream)
             if first is None:
                 log.warning("source %s delivered no frame", self.source.name)

@@ -47,6 +47,7 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
                       "(a simulated camera also counts frames it could not render in time).",
     "frame_errors": "Frames whose processing raised.",
     "frames_out_of_order": "Frames dropped because their time was not after the previous frame's.",
+    "source_failures": "Times a live frame source failed or stalled and was restarted.",
     "tracker_errors": "Tracker updates or restarts that raised (restarted on the last reliable box).",
     "event_packets": "Event packets taken from the event source.",
     "events": "Events handed to the tracker.",

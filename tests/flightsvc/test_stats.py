@@ -439,6 +439,7 @@ PINNED_FAMILIES: dict[str, tuple[str, dict[str, set[str]]]] = {
         "flightsvc_stage_latency_invalid_total": {"stage"}}),
     **{f"flightsvc_{name}_total": ("counter", {f"flightsvc_{name}_total": set()}) for name in (
         "frames", "frames_received", "frames_dropped", "frame_errors", "frames_out_of_order",
+        "source_failures",
         "tracker_errors", "event_packets",
         "events",
         "event_packets_dropped", "events_dropped", "mavlink_decoded", "mavlink_bad_crc",
@@ -468,9 +469,9 @@ def _populated_stats() -> ServiceStats:
 
 def test_metric_family_names_types_and_labels_are_pinned() -> None:
     fams = parse_exposition(_populated_stats().render_prometheus())
-    assert len(PINNED_FAMILIES) == 30  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
+    assert len(PINNED_FAMILIES) == 31  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
     # + video_encoded, video_dropped, video_errors (the served stream)
-    # + mavlink_reconnects, mavlink_link_down_dropped (s9, the link's loss and return)
+    # + mavlink_reconnects, mavlink_link_down_dropped, source_failures (s9: loss and return)
     got = {name: (fam.type, {n: set(labels) for n, labels, _ in fam.samples}) for name, fam in fams.items()}
     assert got == PINNED_FAMILIES
     # no extra series from prometheus_client's own metric objects (``_created``, process or GC collectors)

@@ -246,7 +246,8 @@ def test_health_reports_the_parts() -> None:
     doc = health(stats, v, [], 0)
     assert doc["state"] == "lost" and doc["frame_errors"] == 2
     assert doc["source"] == {"name": "fake", "frames_received": 10, "frames_dropped": 3,
-                             "event_packets_dropped": 0, "events_dropped": 0}
+                             "event_packets_dropped": 0, "events_dropped": 0, "down": None,
+                             "restarts": 0}
     assert stats.counter("frames_dropped") == 3
     collect_stats(stats, v, now_ns=10 * 10**9)  # 10 s old: down
     assert health(stats, v, [], 0)["links"] == {"mavlink": False}

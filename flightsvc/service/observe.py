@@ -87,9 +87,11 @@ class Intake:
             self.origin_ns = self.taken_ns
 
     async def next(self, stream: AsyncGenerator[Observation, None]) -> Observation | None:
-        """The next observation (``None``: the source ended); a stalled source is a ``DriverError``.
-        A frame not later than the one before (a clock jump back, a repeated frame) is dropped and
-        counted (``frames_out_of_order``): the tracker never sees time run backwards."""
+        """The next observation (``None``: the source ended). A live source that fails or stalls
+        is restarted here (module docstring; this waits until it is back); any other stalled
+        source is a ``DriverError``, any other failure is raised. A frame not later than the one
+        before (a clock jump back, a repeated frame) is dropped and counted
+        (``frames_out_of_order``): the tracker never sees time run backwards."""
         while True:
             stream = self._replacement or stream
             try:

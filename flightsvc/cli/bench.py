@@ -1,4 +1,5 @@
-"""``flightsvc bench``: event-simulator, tracker, whole-service and video-cost benchmarks."""
+"""``flightsvc bench``: event-simulator, tracker, whole-service, video-cost and video-latency
+benchmarks."""
 
 from __future__ import annotations
 
@@ -68,6 +69,17 @@ def _cmd_bench_video(args: argparse.Namespace) -> int:
     report = asyncio.run(run_video_bench(cfg, progress=lambda line: print(line, flush=True)))
     print("\n".join(report.lines()))
     return 0
+
+
+def _cmd_bench_glass(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flightsvc.lab.bench_glass import run_glass_bench
+
+    w, h = args.size or (640, 480)
+    report = asyncio.run(run_glass_bench(seconds=args.seconds, width=w, height=h, fps=args.fps))
+    print("\n".join(report.lines()))
+    return 0 if report.latencies_ms else 1
 
 
 def _cmd_bench_tracker(args: argparse.Namespace) -> int:
@@ -147,3 +159,10 @@ def add_parser(sub: Any) -> None:
                        help="tracker (default kcf: cheap, so the encoder's share shows)")
     b_vid.add_argument("--rounds", type=int, default=2, help="runs of each mode, alternating (default 2)")
     b_vid.set_defaults(func=_cmd_bench_video)
+    b_glass = bench_sub.add_parser(
+        "glass", help="latency of the served video: a frame counter burned into each picture, read "
+                      "back by a PyAV client on loopback (camera hand-off → decoded picture)")
+    b_glass.add_argument("--seconds", type=float, default=15.0, help="how long to serve (default 15)")
+    b_glass.add_argument("--size", type=size_wh, metavar="WxH", help="camera size (default 640x480)")
+    b_glass.add_argument("--fps", type=float, default=30.0, help="camera rate (default 30)")
+    b_glass.set_defaults(func=_cmd_bench_glass)

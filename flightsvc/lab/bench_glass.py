@@ -33,7 +33,7 @@ from flightsvc.video import VideoConfig, VideoMode, sdp_text
 from flightsvc.video.rtp import RtpH264Sender
 from perception.types import Frame
 
-__all__ = ["BITS", "GlassReport", "burn_index", "read_index", "run_glass_bench"]
+__all__ = ["BITS", "GlassReport", "burn_index", "free_rtp_port_pair", "read_index", "run_glass_bench"]
 
 BITS = 16
 _BLOCK = 16
@@ -111,7 +111,7 @@ class GlassReport:
                 f"demuxer and decoder"]
 
 
-def _free_port_pair() -> int:
+def free_rtp_port_pair() -> int:
     """An even UDP port p with p + 1 free too (RTP and its RTCP)."""
     for _ in range(50):
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
@@ -164,7 +164,7 @@ async def run_glass_bench(*, seconds: float = 15.0, width: int = 640, height: in
     """Serve ``seconds`` of the counted camera and measure every decoded picture (the first
     ``skip`` are the decoder's warm-up)."""
     camera, report = CountedCamera(width, height, fps), GlassReport()
-    port = _free_port_pair()
+    port = free_rtp_port_pair()
     stop, opened = threading.Event(), threading.Event()
     with tempfile.TemporaryDirectory() as tmp:
         sdp = Path(tmp) / "stream.sdp"

@@ -23,6 +23,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flightsvc.drivers import SourceStats
+from flightsvc.lab.bench_glass import free_rtp_port_pair
 from flightsvc.service import ComponentConfig, FlightService
 from flightsvc.video import VideoConfig, VideoMode, box_in_stream_px, sdp_text
 from mav_bridge import Fit, fit_placement
@@ -76,23 +77,6 @@ class ScriptedTracker:
 
     def update(self, obs: Observation) -> TrackResult:
         return TrackResult(obs.t_us, BOX, 0.9, TrackState.TRACKING)
-
-
-def _free_port_pair() -> int:
-    """An even UDP port p with p + 1 free too (RTP and its RTCP)."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
-            a.bind(("127.0.0.1", 0))
-            p = int(a.getsockname()[1]) & ~1
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s1, \
-                    socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
-                s1.bind(("127.0.0.1", p))
-                s2.bind(("127.0.0.1", p + 1))
-        except OSError:
-            continue
-        return p
-    raise RuntimeError("no free UDP port pair")
 
 
 def _free_udp_port() -> int:
@@ -183,7 +167,7 @@ class Outcome:
 
 
 async def _serve_and_watch(tmp_path: Path) -> Outcome:
-    video_port, link_port = _free_port_pair(), _free_udp_port()
+    video_port, link_port = free_rtp_port_pair(), _free_udp_port()
     sdp = tmp_path / "stream.sdp"
     sdp.write_text(sdp_text("127.0.0.1", video_port), encoding="utf-8")
     got, stop, opened = Received(), threading.Event(), threading.Event()

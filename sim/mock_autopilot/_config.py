@@ -178,6 +178,7 @@ class GcsConfig:
     discovery_cycles: int = 3                     # whole request cycles per camera (devguide: ≤ 3)
     tracking_status_interval_us: int = 500_000    # SET_MESSAGE_INTERVAL(275) after TRACK_* (QGC)
     request_geo_status: bool = False              # also ask 276 (QGC does not; some forks do)
+    discover_video: bool = True                   # 269 (all) then 270 per stream when HAS_VIDEO_STREAM
 
     def __post_init__(self) -> None:
         _check_ids("GCS", self.system_id, self.component_id)

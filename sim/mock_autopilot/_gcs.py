@@ -9,6 +9,12 @@
   retransmitting. The final ACK result (or TIMED_OUT) is kept on the :class:`CommandHandle`.
 * Tracking like QGC: TRACK_* to the camera's compid (unused params 0), then SET_MESSAGE_INTERVAL(275,
   500000 µs); STOP_TRACKING then SET_MESSAGE_INTERVAL(275, -1).
+* Video like QGC's ``VehicleCameraControl`` (mavlink/qgroundcontrol, ``_checkForVideoStreams``):
+  a camera whose CAMERA_INFORMATION has ``CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM`` gets
+  ``REQUEST_MESSAGE(269, 0)`` (all streams); each VIDEO_STREAM_INFORMATION that comes back gets
+  ``REQUEST_MESSAGE(270, stream id)``. Kept per camera (:attr:`CameraRecord.streams`,
+  :attr:`CameraRecord.stream_status`). QGC alternates with the legacy 2504/2505 on retries; here
+  a retry repeats the same command.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ logger = logging.getLogger(__name__)
 
 _CAMERA_COMPIDS = range(mav.MAV_COMP_ID_CAMERA, mav.MAV_COMP_ID_CAMERA6 + 1)
 _CAMERA_INFORMATION = 259
+_VIDEO_STREAM_INFORMATION = 269
+_VIDEO_STREAM_STATUS = 270
+_HAS_VIDEO_STREAM = 256
 _TRACKING_IMAGE_STATUS = 275
 _TRACKING_GEO_STATUS = 276
 
@@ -95,6 +104,11 @@ class CameraRecord:
     information: MavMsg | None = None   # the CAMERA_INFORMATION message once received
     cycles: int = 0
     discovery: _Discovery = _Discovery.REQUESTING
+    streams: dict[int, MavMsg] = field(default_factory=dict)
+    """VIDEO_STREAM_INFORMATION by stream id, once received."""
+    stream_status: dict[int, MavMsg] = field(default_factory=dict)
+    """VIDEO_STREAM_STATUS by stream id, once received."""
+    video_requested: bool = False
     _info_deadline_us: int | None = None
 
     @property
@@ -189,6 +203,18 @@ class GcsRole:
             record.information = msg
             record.discovery = _Discovery.DONE
             record._info_deadline_us = None
+            wants_video = self.config.discover_video and int(msg.flags) & _HAS_VIDEO_STREAM
+            if wants_video and not record.video_requested:
+                record.video_requested = True
+                self.send_command(src, mav.MAV_CMD_REQUEST_MESSAGE, float(_VIDEO_STREAM_INFORMATION), 0.0)
+        elif kind == "VIDEO_STREAM_INFORMATION" and (record := self.cameras.get(src)) is not None:
+            stream_id = int(msg.stream_id)
+            if stream_id not in record.streams:
+                self.send_command(src, mav.MAV_CMD_REQUEST_MESSAGE, float(_VIDEO_STREAM_STATUS),
+                                  float(stream_id))
+            record.streams[stream_id] = msg
+        elif kind == "VIDEO_STREAM_STATUS" and (record := self.cameras.get(src)) is not None:
+            record.stream_status[int(msg.stream_id)] = msg
         return self.poll(now_us)
 
     def poll(self, now_us: int) -> list[Outgoing]:

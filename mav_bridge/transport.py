@@ -190,7 +190,7 @@ class MavlinkTransport:
             if written != len(data):
                 self.stats.tx_dropped_serial_busy += 1
                 return False
-        elif self._reconnects():
+        elif self._can_reconnect():
             self.stats.tx_dropped_link_down += 1
             return False
         else:
@@ -250,7 +250,8 @@ class MavlinkTransport:
             return self._writer is not None and not self._writer.is_closing()
         return True
 
-    def _reconnects(self) -> bool:
+    def _can_reconnect(self) -> bool:
+        """Whether this kind of link is reopened when lost (``tcpout``, serial)."""
         return isinstance(self.config, SerialConfig) or self.config.kind is LinkKind.TCP_OUT
 
     def _on_serial_readable(self) -> None:

@@ -25,12 +25,13 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from fake_trackers import EchoTracker
 
 from flightsvc.drivers import SourceStats
 from flightsvc.service import ComponentConfig, FlightService
 from flightsvc.stats import MetricsEndpoint
 from flightsvc.video import VideoConfig, VideoMode
-from perception.types import BoxPx, Frame, Modality, Observation, TrackResult, TrackState
+from perception.types import BoxPx, Frame, Modality, TrackState
 
 W, H = 640, 480
 CHROMIUM = next((p for n in ("chromium-headless-shell", "chromium", "chromium-browser")
@@ -64,21 +65,6 @@ class PacedSource:
             yield Frame(k * 33_333, self._image, Modality.RGB)
             k += 1
             await asyncio.sleep(1 / 30)
-
-
-class EchoTracker:
-    """TRACKING on the box it was started on."""
-
-    name = "echo"
-
-    def __init__(self) -> None:
-        self.box: BoxPx | None = None
-
-    def initialize(self, obs: Observation, box: BoxPx) -> None:
-        self.box = box
-
-    def update(self, obs: Observation) -> TrackResult:
-        return TrackResult(obs.t_us, self.box, 0.75, TrackState.TRACKING)
 
 
 class Browser:

@@ -7,6 +7,7 @@ import asyncio
 
 import numpy as np
 import pytest
+from fake_trackers import EchoTracker
 
 from flightsvc.drivers import DriverError, DriverUnavailableError, QueuedSource
 from flightsvc.service import ComponentConfig, FlightService
@@ -14,7 +15,7 @@ from flightsvc.service.act import Actuator
 from flightsvc.service.observe import Intake
 from flightsvc.service.records import FrameRecord
 from flightsvc.stats import ServiceStats
-from perception.types import BoxPx, Frame, Modality, Observation, TrackResult, TrackState
+from perception.types import BoxPx, Frame, Modality, Observation, TrackState
 
 
 class FlakyCamera(QueuedSource):
@@ -98,21 +99,6 @@ def test_a_source_that_cannot_restart_ends_the_run() -> None:
         asyncio.run(_take_all(FlakyCamera(how="fail", restartable=False), []))
     with pytest.raises(DriverError, match="flaky"):
         asyncio.run(_take_all(FlakyCamera(how="stall", restartable=False), []))
-
-
-class EchoTracker:
-    """TRACKING on the box it was started on."""
-
-    name = "echo"
-
-    def __init__(self) -> None:
-        self.box: BoxPx | None = None
-
-    def initialize(self, obs: Observation, box: BoxPx) -> None:
-        self.box = box
-
-    def update(self, obs: Observation) -> TrackResult:
-        return TrackResult(obs.t_us, self.box, 0.75, TrackState.TRACKING)
 
 
 class PacedFlakyCamera(FlakyCamera):

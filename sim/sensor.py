@@ -115,6 +115,21 @@ class FrameSensor:
         self._fpn_gain.setflags(write=False)
         self._fpn_offset.setflags(write=False)
 
+    def ideal(self, radiance: F32, exposure_factor: float) -> U8:
+        """The noise-free capture of ``radiance`` with factor ``E``: no shot, read or fixed-pattern
+        noise, the same clipping, gamma and 8 bits (IR: the same blur and auto-level). The
+        "well-exposed rendering" that enhanced frames are compared with."""
+        cfg = self.config
+        rad = np.maximum(np.asarray(radiance, dtype=np.float32), 0.0)
+        if self.modality is Modality.IR:
+            rad = np.asarray(cv2.GaussianBlur(rad, (0, 0), cfg.ir_blur_sigma_px), np.float32)
+            rad = np.maximum(0.5 + (rad - 0.27) * 1.66, 0.0) * np.float32(cfg.ir_level / 0.5)
+        x = np.clip(rad * np.float32(exposure_factor), 0.0, 1.0)
+        gamma = cfg.ir_gamma if self.modality is Modality.IR else cfg.gamma
+        if gamma != 1.0:
+            x = np.power(x, np.float32(1.0 / gamma))
+        return np.asarray(np.rint(x * np.float32(255.0)), np.uint8)
+
     def capture(self, radiance: F32, exposure_factor: float, rng: np.random.Generator) -> Capture:
         """Expose ``radiance`` (HxW, or HxWx3 BGR for RGB) with factor ``E``; noise from ``rng``."""
         cfg = self.config

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from perception.events import EVENT_DTYPE, EventPacket
-from perception.types import Modality
+from perception.types import BoxPx, Modality
 from pinhole import Intrinsics
 from sim.scene import Scene, SceneSpec, spec_rng
 from sim.sensor import FrameSensor, SensorConfig, next_exposure_factor
@@ -57,6 +57,10 @@ class SimSequence:
     visible: npt.NDArray[np.bool_]
     target_ned: npt.NDArray[np.float64]
     info: dict[str, InfoValue]
+    well_exposed: npt.NDArray[np.uint8] | None = None
+    """Per frame, the noise-free capture with the exposure that puts the mean linear signal around
+    the target (:data:`WELL_EXPOSED_CONTEXT` times its box; the whole frame when it is absent) at
+    0.18: the truth enhanced frames are scored against (``render_sequence(well_exposed=True)``)."""
 
     def __len__(self) -> int:
         return int(self.timestamps_us.size)
@@ -102,13 +106,13 @@ def _info(spec: SceneSpec, sensor: SensorConfig, n_events: int) -> dict[str, Inf
 def render_sequence(
     spec: SceneSpec, *, events: bool | None = None, esim_config: EsimConfig | None = None,
     sensor_config: SensorConfig | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, well_exposed: bool = False,
 ) -> SimSequence:
     """Render ``spec`` into a :class:`SimSequence` (``progress(done, total)`` after each frame).
 
     ``sensor_config`` defaults to :class:`SensorConfig` with ``auto_exposure=spec.auto_exposure``.
     ``events`` defaults to ``spec.event_camera``; with ``events=False`` the packet is empty (same
-    window).
+    window). ``well_exposed`` also renders :attr:`SimSequence.well_exposed`.
     """
     if events is None:
         events = spec.event_camera
@@ -127,6 +131,7 @@ def render_sequence(
     visible = np.zeros(n, dtype=bool)
     target_ned = np.empty((n, 3), dtype=np.float64)
     chunks: list[npt.NDArray[np.void]] = []
+    ideal = np.empty(shape, dtype=np.uint8) if well_exposed else None
 
     sim = None
     log_at: Callable[[int], npt.NDArray[np.float32]] | None = None
@@ -148,6 +153,8 @@ def render_sequence(
         exposure = next_exposure_factor(cfg, exposure, cap.mean_linear)
         frames[k] = cap.image
         truth = view.truth
+        if ideal is not None:
+            ideal[k] = sensor.ideal(view.radiance, _well_exposed_factor(view.radiance, truth.box))
         if truth.box is not None:
             boxes[k] = truth.box.as_tuple()
         visible[k] = truth.visible
@@ -169,5 +176,24 @@ def render_sequence(
         name=spec.name, spec=spec, modality=spec.modality, fps=spec.fps, width=w, height=h,
         camera=k_i, timestamps_us=ts, frames=frames,
         events=packet, boxes=boxes, visible=visible, target_ned=target_ned,
-        info=_info(spec, cfg, len(packet)),
+        info=_info(spec, cfg, len(packet)), well_exposed=ideal,
     )
+
+
+WELL_EXPOSED_CONTEXT = 3.5
+"""The region (times the target's box per axis) whose mean the well-exposed rendering meters on:
+the enhancer's search region (:class:`perception.enhance.EnhanceConfig` ``context``)."""
+
+
+def _well_exposed_factor(radiance: npt.NDArray[np.float32], box: BoxPx | None) -> float:
+    h, w = radiance.shape[:2]
+    region = radiance
+    if box is not None:
+        bx, by, bw, bh = box.as_tuple()
+        cx, cy = bx + bw / 2, by + bh / 2
+        hw, hh = max(bw * WELL_EXPOSED_CONTEXT, 16) / 2, max(bh * WELL_EXPOSED_CONTEXT, 16) / 2
+        x0, x1 = int(max(cx - hw, 0)), int(min(cx + hw, w))
+        y0, y1 = int(max(cy - hh, 0)), int(min(cy + hh, h))
+        if x1 > x0 and y1 > y0:
+            region = radiance[y0:y1, x0:x1]
+    return 0.18 / max(float(np.mean(region)), 1e-6)

@@ -96,6 +96,22 @@ def _cmd_bench_tracker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_enhance(args: argparse.Namespace) -> int:
+    from flightsvc.lab.bench_enhance import run_enhance_bench
+    from flightsvc.trackers import shipped_enhancer
+
+    methods: dict[str, Any] = {"classical": None}
+    net = shipped_enhancer()
+    if net is not None:
+        methods["unet"] = net
+    rows = run_enhance_bench(methods, frames=args.frames, degraded=args.degraded, repeats=args.repeats)
+    print(f"search-region enhancement, 640x480 BGR, ~1 M ev/s, {100 * args.degraded:.0f} % of {args.frames} "
+          f"frames degraded (bursts of 3), one thread, median of {args.repeats} runs")
+    for row in rows:
+        print(row.line())
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``bench`` command group to the top-level subparsers."""
     bench = sub.add_parser("bench", help="throughput and latency benchmarks (medians)")
@@ -110,6 +126,12 @@ def add_parser(sub: Any) -> None:
     b_trk.add_argument("--updates", type=int, help="timed updates per tracker (default: the bench's)")
     b_trk.add_argument("--crop-px", dest="crop_px", type=int, help="fusion search crop (default 64)")
     b_trk.set_defaults(func=_cmd_bench_tracker)
+    b_enh = bench_sub.add_parser("enhance", help="time the search-region enhancement adds per frame "
+                                                 "(640x480, 30 %% of frames degraded)")
+    b_enh.add_argument("--frames", type=int, default=300)
+    b_enh.add_argument("--degraded", type=float, default=0.3, help="share of degraded frames (default 0.3)")
+    b_enh.add_argument("--repeats", type=int, default=3)
+    b_enh.set_defaults(func=_cmd_bench_enhance)
     b_svc = bench_sub.add_parser(
         "service", help="the whole service end to end: `flightsvc run` (synthetic camera, or a "
                         "recording replayed in real time) in a child process against the mock "

@@ -145,7 +145,10 @@ def _scores_dict(scores: object) -> Metrics:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    result = evaluate(args.seq_dirs, args.tracker or [DEFAULT_TRACKER], Path(args.out) if args.out else None,
+    from flightsvc.trackers import with_enhance
+
+    trackers = [with_enhance(t, args.enhance) for t in args.tracker or [DEFAULT_TRACKER]]
+    result = evaluate(args.seq_dirs, trackers, Path(args.out) if args.out else None,
                        progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None,
                        threads=args.threads)
     if args.json:
@@ -153,8 +156,39 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_enhance(args: argparse.Namespace) -> int:
+    from flightsvc.lab.enhance_quality import run_quality, spec_subset, summary
+    from flightsvc.trackers import shipped_enhancer
+    from sim import suite_specs
+
+    specs = spec_subset(suite_specs(args.suite)[:args.max_sequences], args.frames)
+    net = shipped_enhancer()
+    if net is None:
+        log.warning("no shipped enhancer weights: the unet variants are skipped")
+    out = Path(args.out) if args.out else None
+    rows = run_quality(specs, net, out, progress=None if args.quiet else log.info)
+    table = summary(rows)
+    window = sum(r.window_frames for r in rows)
+    anchor = sum(r.anchor_frames for r in rows)
+    print(f"{args.suite}: {window + anchor} repaired search regions ({window} from the window, {anchor} "
+          "from the anchor), scored against the well-exposed rendering")
+    print(f"{'variant':<14} {'PSNR dB':>8} {'SSIM':>7}")
+    for name, m in table.items():
+        print(f"{name:<14} {m['psnr_db']:8.2f} {m['ssim']:7.3f}")
+    if out is not None:
+        print(f"worst frame per sequence → {out}/<sequence>.png")
+    if args.json:
+        per_seq = [{"sequence": r.sequence, "window_frames": r.window_frames,
+                    "anchor_frames": r.anchor_frames,
+                    **{f"psnr_{k}": float(sum(v) / len(v)) for k, v in r.psnr.items()},
+                    **{f"ssim_{k}": float(sum(v) / len(v)) for k, v in r.ssim.items()}} for r in rows]
+        Path(args.json).write_text(json.dumps({"suite": args.suite, "summary": table, "sequences": per_seq},
+                                              indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
-    """Adds the ``eval`` command group to the top-level subparsers."""
+    """Adds the ``eval`` and ``eval-enhance`` commands to the top-level subparsers."""
     ev = sub.add_parser("eval", help="run trackers over sequences and print OTB/Anti-UAV metrics")
     ev.add_argument("seq_dirs", nargs="+", metavar="SEQ_DIR",
                     help="sequence dirs/videos in any supported layout, or parents holding many")
@@ -164,6 +198,10 @@ def add_parser(sub: Any) -> None:
                          "long-term layer); NAME:group.key=value,... sets options of the groups dcf, "
                          "net, fusion, box, longterm, e.g. fusion:dcf.interp=0.02,longterm.enabled=false "
                          "(`flightsvc config show --tracker NAME` lists them all)")
+    ev.add_argument("--enhance", choices=["off", "classical", "unet"],
+                    help="search-region enhancement (seed A) for every fusion tracker that does not set "
+                         "enhance.method itself (OpenCV baselines run as they are); default: each "
+                         "tracker's own setting")
     ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
     ev.add_argument("--json", help="write the metrics table as JSON")
     ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")
@@ -171,3 +209,12 @@ def add_parser(sub: Any) -> None:
                     help="intra-op threads for torch and OpenCV (default 1, one core as on the aircraft)")
     ev.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(func=_cmd_eval)
+    eq = sub.add_parser("eval-enhance", help="image quality of the search-region enhancement against the "
+                                             "simulator's well-exposed rendering (PSNR, SSIM, worst frames)")
+    eq.add_argument("--suite", default="hdr-dev", help="simulated suite to render (default hdr-dev)")
+    eq.add_argument("--max-sequences", dest="max_sequences", type=positive_int, help="only the first N")
+    eq.add_argument("--frames", type=positive_int, help="only the first N frames of each sequence")
+    eq.add_argument("--out", help="write the worst repaired frame of each sequence as DIR/<sequence>.png")
+    eq.add_argument("--json", help="write the table and per-sequence figures as JSON")
+    eq.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    eq.set_defaults(func=_cmd_eval_enhance)

@@ -21,7 +21,7 @@ def _cmd_sim_export(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     stats = export_suite(args.suite, Path(args.out_dir), workers=args.workers,
-                         progress=not args.quiet)
+                         progress=not args.quiet, well_exposed=args.well_exposed)
     elapsed = time.perf_counter() - t0
     total_events = sum(s.events for s in stats)
     for s in stats:
@@ -75,6 +75,9 @@ def add_parser(sub: Any) -> None:
     exp.add_argument("--suite", required=True, type=_suite, help=f"suite name: {', '.join(SUITE_NAMES)}")
     exp.add_argument("out_dir", metavar="OUT_DIR")
     exp.add_argument("--workers", type=int, default=2, help="parallel render processes (default 2)")
+    exp.add_argument("--well-exposed", dest="well_exposed", action="store_true",
+                     help="write the noise-free well-exposed rendering as the frames (same events and "
+                          "truth): the upper bound of any exposure repair")
     exp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(func=_cmd_sim_export)
     rec = sim_sub.add_parser(

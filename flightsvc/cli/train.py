@@ -141,6 +141,30 @@ def _cmd_train_verifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_enhancer(args: argparse.Namespace) -> int:
+    from flightsvc.lab.train import write_weights_bytes
+    from flightsvc.lab.train_enhancer import EnhancerTrainConfig, train_enhancer
+    from perception.enhance.unet import dumps_enhancer
+
+    cfg = EnhancerTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
+                              max_sequences=args.max_sequences, minutes=args.minutes)
+    command = (f"flightsvc train enhancer --steps {args.steps} --seed {args.seed} "
+               f"--seed-sets {args.seed_sets}"
+               + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + f" --minutes {args.minutes:g} --out {args.out}")
+    t0 = time.perf_counter()
+    net, prov = train_enhancer(cfg, command=command, progress=None if args.quiet else log.info)
+    out = Path(args.out)
+    data = dumps_enhancer(net, prov)
+    write_weights_bytes(out, data)
+    n, p = prov["samples"], prov["validation_psnr_db"]
+    print(f"trained {prov['steps_done']} steps on {n['train']} samples ({n['train_natural']} natural); "
+          f"validation PSNR on {p['samples']:.0f} degraded crops: none {p['none']:.2f} dB, classical "
+          f"{p['classical']:.2f} dB, unet {p['unet']:.2f} dB; {time.perf_counter() - t0:.0f} s → {out} "
+          f"({len(data)} bytes)")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``train`` command group to the top-level subparsers."""
     train = sub.add_parser("train", help="train models")
@@ -218,3 +242,18 @@ def add_parser(sub: Any) -> None:
                        help="npz cache of the rendered clips (reused when the data settings match)")
     t_ver.add_argument("-q", "--quiet", action="store_true", help="no progress bar or lines")
     t_ver.set_defaults(func=_cmd_train_verifier)
+    t_enh = train_sub.add_parser(
+        "enhancer", help="unsupervised training of seed A's enhancement U-Net on hdr-train search regions "
+                         "(one torch thread)")
+    t_enh.add_argument("--steps", type=positive_int, default=1500, help="Adam steps (default 1500)")
+    t_enh.add_argument("--seed", type=int, default=0)
+    t_enh.add_argument("--seed-sets", dest="seed_sets", type=seed_sets, default=2,
+                       help="hdr-train seed sets to render, the last held out (default 2)")
+    t_enh.add_argument("--max-sequences", dest="max_sequences", type=positive_int,
+                       help="only the first N hdr-train scenarios per seed set (smoke runs)")
+    t_enh.add_argument("--minutes", type=float, default=25.0,
+                       help="time cap on the optimisation (default 25)")
+    t_enh.add_argument("--out", default="perception/tracking/weights/enhancer_v1.npz",
+                       help="weights file to write (default: the shipped file)")
+    t_enh.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    t_enh.set_defaults(func=_cmd_train_enhancer)

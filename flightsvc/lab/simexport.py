@@ -23,15 +23,17 @@ class ExportStat:
     seconds: float
 
 
-def export_sequence(spec: object, out_dir: Path) -> ExportStat:
+def export_sequence(spec: object, out_dir: Path, well_exposed: bool = False) -> ExportStat:
     """Render one scene spec and write it as ``out_dir/<name>`` (no ``events.h5`` for a spec
-    without an event camera)."""
+    without an event camera). ``well_exposed``: write the well-exposed rendering as the frames
+    (the same events and truth): what a perfect enhancement would show the tracker."""
     from sim import render_sequence
 
     t0 = time.perf_counter()
-    seq = render_sequence(spec)  # type: ignore[arg-type]
+    seq = render_sequence(spec, well_exposed=well_exposed)  # type: ignore[arg-type]
+    frames = seq.well_exposed if seq.well_exposed is not None else seq.frames
     write_sequence(
-        out_dir / seq.name, name=seq.name, frames=seq.frames, timestamps_us=seq.timestamps_us,
+        out_dir / seq.name, name=seq.name, frames=frames, timestamps_us=seq.timestamps_us,
         modality=seq.modality, fps=seq.fps, groundtruth=seq.boxes, visible=seq.visible,
         events=seq.events if seq.spec.event_camera else None, camera=seq.camera,
         target_ned=seq.target_ned, info=dict(seq.info),
@@ -39,7 +41,8 @@ def export_sequence(spec: object, out_dir: Path) -> ExportStat:
     return ExportStat(seq.name, len(seq.timestamps_us), len(seq.events), time.perf_counter() - t0)
 
 
-def export_suite(name: str, out_dir: Path, *, workers: int = 2, progress: bool = True) -> list[ExportStat]:
+def export_suite(name: str, out_dir: Path, *, workers: int = 2, progress: bool = True,
+                 well_exposed: bool = False) -> list[ExportStat]:
     """Render every sequence of suite ``name`` into ``out_dir`` (in parallel), with a summary file."""
     from tqdm import tqdm
 
@@ -52,17 +55,17 @@ def export_suite(name: str, out_dir: Path, *, workers: int = 2, progress: bool =
     bar = tqdm(total=len(specs), desc=f"sim export {name}", unit="seq", disable=not progress)
     if workers <= 1:
         for spec in specs:
-            stats.append(export_sequence(spec, out_dir))
+            stats.append(export_sequence(spec, out_dir, well_exposed))
             bar.update(1)
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(export_sequence, spec, out_dir) for spec in specs]
+            futures = [pool.submit(export_sequence, spec, out_dir, well_exposed) for spec in specs]
             for fut in futures:
                 stats.append(fut.result())
                 bar.update(1)
     bar.close()
     summary = {
-        "suite": name, "seconds": round(time.perf_counter() - t0, 2),
+        "suite": name, "seconds": round(time.perf_counter() - t0, 2), "well_exposed": well_exposed,
         "sequences": [{"name": s.name, "frames": s.frames, "events": s.events,
                        "seconds": round(s.seconds, 2)} for s in stats],
     }

@@ -79,6 +79,7 @@ __all__ = [
     "tracker_config",
     "tracker_options",
     "tracker_settings",
+    "with_enhance",
 ]
 
 log = logging.getLogger("flightsvc.trackers")
@@ -274,6 +275,19 @@ def effective_tracker_options(spec: str, options: Mapping[str, object] | None = 
     return out
 
 
+def with_enhance(spec: str, method: str | None) -> str:
+    """``spec`` with ``enhance.method=method`` unless it sets one itself (``None``: ``spec`` as
+    is). OpenCV trackers take no enhancement and are returned unchanged (the baselines stay the
+    baselines)."""
+    name, given = parse_tracker_spec(spec)
+    if method is None or PRESETS[name].opencv is not None:
+        return spec
+    enhance = given.get("enhance", {})
+    if isinstance(enhance, dict) and "method" in enhance:
+        return spec
+    return format_tracker_spec(name, merge_options(given, {"enhance": {"method": method}}))
+
+
 def preset_config(name: str) -> FusionConfig:
     """The ``FusionConfig`` a fusion tracker ``name`` runs with when given no options."""
     return tracker_config(name)
@@ -299,9 +313,26 @@ def make_tracker(spec: str, options: Mapping[str, object] | None = None) -> Trac
     else:
         box_net = shipped_box_net() if config.box_refine else None  # the tracker drops it in events mode
         local = FusionTracker(config, net=shipped_net(), box_net=box_net)
-    if settings.longterm is None:
-        return local
-    return _long_term(local, name, given, settings.longterm, settings.verifier)
+    tracker = local if settings.longterm is None else _long_term(
+        local, name, given, settings.longterm, settings.verifier)
+    return tracker if config.enhance_method == "off" else _enhanced(tracker, config)
+
+
+def _enhanced(tracker: Tracker, config: FusionConfig) -> Tracker:
+    """``tracker`` behind the search-region enhancement of ``config`` (the long-term layer, when on,
+    sees the repaired frames too). ``unet`` without the shipped weights is an error: a tracker
+    that silently ran without the repair it was asked for would mislead every measurement."""
+    from perception.enhance import EnhanceConfig, EnhancedTracker, RegionEnhancer
+
+    net = None
+    if config.enhance_method == "unet":
+        net = shipped_enhancer()
+        if net is None:
+            raise TrackerOptionError(f"enhance.method=unet needs {SHIPPED_ENHANCER_WEIGHTS} "
+                                     "(make it with `flightsvc train enhancer`)", "enhance.method")
+    enhance = EnhanceConfig(method=config.enhance_method, keypoints=config.enhance_keypoints,
+                            low_visibility=config.enhance_low_visibility, window=config.enhance_window)
+    return EnhancedTracker(tracker, RegionEnhancer(enhance, net))
 
 
 def _long_term(local: Tracker, name: str, given: dict[str, object], config: LongTermConfig,
@@ -330,11 +361,23 @@ or a flat key: ``interp=0.02``)."""
 
 # The long-term layer's learned verifier (``flightsvc train verifier``); self-contained on purpose.
 if TYPE_CHECKING:
+    from perception.enhance.unet import EnhanceNet
     from perception.tracking.longterm.verifier_net import VerifierNet
 
 SHIPPED_VERIFIER_WEIGHTS = "verifier_v1.npz"
 """File name of the trained verifier net (:mod:`perception.tracking.longterm.verifier_net`) in the
 same ``weights/`` directory."""
+SHIPPED_ENHANCER_WEIGHTS = "enhancer_v1.npz"
+"""File name of the trained enhancement U-Net (:mod:`perception.enhance.unet`, ``flightsvc train
+enhancer``) in the same ``weights/`` directory."""
+
+
+def shipped_enhancer() -> EnhanceNet | None:
+    """A fresh copy of the shipped enhancement U-Net (eval mode), or ``None`` when none is shipped."""
+    from perception.enhance.unet import loads_enhancer
+
+    data = _shipped_bytes(SHIPPED_ENHANCER_WEIGHTS, "enhance.method=unet is unavailable")
+    return None if data is None else loads_enhancer(data).net
 
 
 def shipped_verifier() -> VerifierNet | None:

@@ -99,6 +99,7 @@ from perception.metrics._curves import (
     success_plot_score,
     success_rate,
 )
+from perception.metrics._image import psnr, ssim
 from perception.metrics._summary import (
     ANTIUAV_PENALTY_EXPONENT,
     ANTIUAV_PENALTY_WEIGHT,
@@ -133,12 +134,14 @@ __all__ = [
     "precision_at",
     "precision_curve",
     "precision_plot_score",
+    "psnr",
     "reacquisition_delays",
     "reacquisition_events",
     "reacquisition_rate",
     "return_frames",
     "score_absence",
     "score_sequence",
+    "ssim",
     "success_auc",
     "success_curve",
     "success_plot_score",

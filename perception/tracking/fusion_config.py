@@ -22,7 +22,9 @@ from perception.tracking.dcf import DEFAULT_LAMBDA
 
 __all__ = [
     "OPTION_GROUPS",
+    "EnhanceMethod",
     "FusionConfig",
+    "KeypointGuide",
     "OptionError",
     "Range",
     "TrackerMode",
@@ -32,6 +34,10 @@ __all__ = [
 ]
 
 TrackerMode = Literal["frames", "events", "combined", "combined*"]
+EnhanceMethod = Literal["off", "classical", "unet"]
+"""The search-region enhancements (:mod:`perception.enhance`)."""
+KeypointGuide = Literal["events", "random", "rgb"]
+"""The key-point guides of the enhancement (seed A's ablation)."""
 
 
 class OptionError(ValueError):
@@ -279,6 +285,19 @@ class FusionConfig:
     """Time bins of the event voxel (ED-DCFNet eq. 1, B); must match the net's."""
     seed: Annotated[int, Range(0, 2**63 - 1)] = 0
     """Seed of the random init when no trained net is given."""
+    enhance_method: EnhanceMethod = "off"
+    """Search-region enhancement in front of the tracker (seed A, :mod:`perception.enhance`; the
+    registry wraps the tracker in an ``EnhancedTracker``): ``off``, ``classical`` (no weights) or
+    ``unet`` (the shipped enhancement net)."""
+    enhance_keypoints: KeypointGuide = "events"
+    """How key points are mapped from the reference to the degraded frame: ``events`` (Harris
+    corners of event frames, seed A), ``random`` (random events, no motion) or ``rgb`` (Harris
+    corners of the frames themselves): seed A's ablation."""
+    enhance_low_visibility: Annotated[float, Range(0.01, 1.0)] = 0.5
+    """A search region is repaired only when its visibility is below this fraction of the best in
+    the window."""
+    enhance_window: Annotated[int, Range(2, 60)] = 7
+    """Frames the reference is chosen from (seed A: ~7 frames ≈ 350 ms)."""
 
     def __post_init__(self) -> None:
         """Every field against the range or choices declared on its type (:class:`Range`,
@@ -295,11 +314,13 @@ OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
     "fusion": ("frame_weight", "fusion", "ir_events", "update_ratio"),
     "box": ("box_refine", "box_rate", "box_max_step", "box_max_shift", "box_centre_authority",
             "box_authority", "box_aspect_authority", "box_aspect_probe", "box_aspect_gain"),
+    "enhance": ("enhance_method", "enhance_keypoints", "enhance_low_visibility", "enhance_window"),
 })
 """Group → the :class:`FusionConfig` fields set through it (every field but ``mode``, which the
 tracker's name sets, in exactly one group): ``dcf`` the correlation filter (crop, window, label,
 learning rate, scale and aspect search, the COASTING gates), ``net`` the feature net (voxel bins,
-seed of the random init), ``fusion`` how the branches combine (eq. 18 weight, feature or response
+seed of the random init), ``enhance`` the search-region enhancement in front of the tracker
+(seed A; the registry wraps the tracker), ``fusion`` how the branches combine (eq. 18 weight, feature or response
 fusion, events next to thermal IR, the per-branch update gate of response fusion), ``box`` the box
 net's refinement. A field's name in its group drops the group's prefix (:func:`group_name`:
 ``box_refine`` → ``box.refine``)."""

@@ -45,6 +45,7 @@ _TODAY_BASE = {
     "box_refine": True, "box_rate": 0.6, "box_max_step": 0.1, "box_max_shift": 0.05,
     "box_centre_authority": 0.2, "box_authority": 0.1, "box_aspect_authority": 0.5,
     "box_aspect_probe": 0.2, "box_aspect_gain": 0.3, "num_bins": 5, "seed": 0,
+    "enhance_method": "off", "enhance_keypoints": "events", "enhance_low_visibility": 0.5, "enhance_window": 7,
 }
 _FEATURES = {"fusion": "features"}
 TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {
@@ -95,7 +96,7 @@ def test_presets_are_todays_trackers() -> None:
 def test_every_fusion_field_is_in_one_group() -> None:
     fields = [f for group in OPTION_GROUPS.values() for f in group]
     assert sorted(fields) == sorted(set(get_type_hints(FusionConfig)) - {"mode"})
-    assert GROUPS == ("dcf", "net", "fusion", "box", "longterm")
+    assert GROUPS == ("dcf", "net", "fusion", "box", "enhance", "longterm")
     names = effective_tracker_options("fusion")
     assert list(names) == list(GROUPS)
     assert "refine" in names["box"] and "box_refine" not in names["box"]  # the group's prefix dropped

@@ -319,10 +319,10 @@ OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
 """Group → the :class:`FusionConfig` fields set through it (every field but ``mode``, which the
 tracker's name sets, in exactly one group): ``dcf`` the correlation filter (crop, window, label,
 learning rate, scale and aspect search, the COASTING gates), ``net`` the feature net (voxel bins,
-seed of the random init), ``enhance`` the search-region enhancement in front of the tracker
-(seed A; the registry wraps the tracker), ``fusion`` how the branches combine (eq. 18 weight, feature or response
+seed of the random init), ``fusion`` how the branches combine (eq. 18 weight, feature or response
 fusion, events next to thermal IR, the per-branch update gate of response fusion), ``box`` the box
-net's refinement. A field's name in its group drops the group's prefix (:func:`group_name`:
+net's refinement, ``enhance`` the search-region enhancement in front of the tracker (seed A; the
+registry wraps the tracker). A field's name in its group drops the group's prefix (:func:`group_name`:
 ``box_refine`` → ``box.refine``)."""
 
 

@@ -45,7 +45,8 @@ _TODAY_BASE = {
     "box_refine": True, "box_rate": 0.6, "box_max_step": 0.1, "box_max_shift": 0.05,
     "box_centre_authority": 0.2, "box_authority": 0.1, "box_aspect_authority": 0.5,
     "box_aspect_probe": 0.2, "box_aspect_gain": 0.3, "num_bins": 5, "seed": 0,
-    "enhance_method": "off", "enhance_keypoints": "events", "enhance_low_visibility": 0.5, "enhance_window": 7,
+    "enhance_method": "off", "enhance_keypoints": "events", "enhance_low_visibility": 0.5,
+    "enhance_window": 7,
 }
 _FEATURES = {"fusion": "features"}
 TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {

@@ -2,35 +2,29 @@
 (whose docstring describes the net): :class:`VerifierNetConfig` (the net's shape and the clip
 geometry it was trained with), :class:`VerifierNet` (frame and event 3D-conv branches, fusion,
 one self-attention block, the common-feature MLP and the target/background head) and the weights
-file format (:func:`dumps_verifier` / :func:`loads_verifier`: the :mod:`perception.tracking.weights`
-layout with :data:`VERIFIER_FORMAT` as its tag; bytes only, no file I/O). Import these names from
+file format (:func:`dumps_verifier` / :func:`loads_verifier`: :mod:`perception.netfile` with
+:data:`VERIFIER_FORMAT` as its tag; bytes only, no file I/O). Import these names from
 ``verifier_net``.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import io
-import json
 import math
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-import numpy.typing as npt
 import torch
 from torch import nn
 
 from perception.events import DEFAULT_NUM_BINS
-from perception.tracking.weights import WeightsError, _digest, _state_arrays
+from perception.netfile import NetFileError, dump_net, load_net
+from perception.tracking.weights import WeightsError
 
 __all__ = ["VERIFIER_FORMAT", "LoadedVerifier", "VerifierNet", "VerifierNetConfig", "dumps_verifier",
            "loads_verifier"]
 
 VERIFIER_FORMAT = "flightsvc-verifiernet/1"
-_META, _PREFIX = "__meta__", "param/"
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,49 +147,16 @@ class LoadedVerifier:
 
 
 def dumps_verifier(net: VerifierNet, provenance: Mapping[str, Any]) -> bytes:
-    """The weights file of ``net`` as bytes (the :mod:`perception.tracking.weights` format, tag
+    """The weights file of ``net`` as bytes (:mod:`perception.netfile`, tag
     :data:`VERIFIER_FORMAT`); ``provenance`` must be JSON-serialisable."""
-    arrays = _state_arrays(net)
-    meta = {"format": VERIFIER_FORMAT, "net_config": dataclasses.asdict(net.config),
-            "sha256": _digest(arrays), "provenance": dict(provenance)}
-    try:
-        meta_bytes = json.dumps(meta, sort_keys=True).encode()
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"provenance is not JSON-serialisable: {exc}") from exc
-    members: dict[str, npt.NDArray[Any]] = {_PREFIX + k: v for k, v in arrays.items()}
-    members[_META] = np.frombuffer(meta_bytes, dtype=np.uint8)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **members)  # type: ignore[arg-type]
-    return buf.getvalue()
+    return dump_net(net, VERIFIER_FORMAT, net.config, provenance)
 
 
 def loads_verifier(data: bytes) -> LoadedVerifier:
     """Parse a verifier weights file's bytes; :class:`~perception.tracking.weights.WeightsError`
     when truncated, corrupt, edited (digest) or a file of another net."""
-    if not data:
-        raise WeightsError("empty weights data")
     try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            members = {name: np.asarray(npz[name]) for name in npz.files}
-        meta = json.loads(members.pop(_META).tobytes().decode())
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, UnicodeDecodeError) as exc:
-        raise WeightsError(f"not a readable verifier weights file: {exc}") from exc
-    if not isinstance(meta, dict) or meta.get("format") != VERIFIER_FORMAT:
-        found = meta.get("format") if isinstance(meta, dict) else meta
-        raise WeightsError(f"unsupported weights format {found!r} (expected {VERIFIER_FORMAT!r})")
-    arrays = {k[len(_PREFIX):]: v.astype(np.float32, copy=False) for k, v in members.items()
-              if k.startswith(_PREFIX)}
-    if _digest(arrays) != meta.get("sha256"):
-        raise WeightsError("weights checksum mismatch (file corrupt or edited)")
-    try:
-        raw = meta["net_config"]
-        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
-        net = VerifierNet(VerifierNetConfig(**fields))
-    except (TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise WeightsError(f"bad net_config in weights file: {exc}") from exc
-    expected = net.state_dict()
-    if set(expected) != set(arrays) or any(tuple(v.shape) != arrays[k].shape for k, v in expected.items()):
-        raise WeightsError("parameter names or shapes differ from the net_config's net")
-    net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in arrays.items()})
-    prov = meta.get("provenance", {})
-    return LoadedVerifier(net.eval(), dict(prov) if isinstance(prov, dict) else {})
+        net, prov = load_net(data, VERIFIER_FORMAT, lambda cfg: VerifierNet(VerifierNetConfig(**cfg)))
+    except NetFileError as exc:
+        raise WeightsError(str(exc)) from exc
+    return LoadedVerifier(net, prov)

@@ -158,6 +158,14 @@ class MockAutopilotRunner:
     def peer(self) -> tuple[str | int, int] | None:
         return self._peer
 
+    @property
+    def fileno(self) -> int | None:
+        """The UDP socket's descriptor (``None`` when closed). Another process may send from the
+        mock's address through it (``pass_fds``: the live fuzz's flooder, which a peer's connected
+        ``udpout`` socket hears only from there); only the runner reads from it."""
+        sock = self._udp.get_extra_info("socket") if self._udp is not None else None
+        return None if sock is None else int(sock.fileno())
+
     # --------------------------------------------------------------------------- waiting
     async def wait_until(self, predicate: Callable[[], bool], timeout_s: float) -> None:
         """Return once ``predicate()`` is true (checked after every message and tick);

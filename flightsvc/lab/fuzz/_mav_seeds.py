@@ -3,7 +3,8 @@
 Owns :func:`seed_corpus`: valid frames built with ``pymavlink.dialects.v20.common`` (never
 ``mavutil``) from peers that sign or do not, in MAVLink 1 and 2, replayed, stale and forged, put
 in each target's input format (a codec mode byte, camera and gimbal programs, the mixed target's
-selector byte); deterministic, so every run starts from the same corpus.
+selector byte); deterministic, so every run starts from the same corpus. :func:`seed_frames` hands
+out the frames themselves (the live fuzz's raw material).
 """
 
 from __future__ import annotations
@@ -87,6 +88,15 @@ def _program_raw(frames: bytes) -> bytes:
     """A camera/gimbal program op that feeds ``frames`` as they are (kind 4 / 2, no repair)."""
     n = len(frames) if len(frames) % 2 else len(frames) + 1
     return (n & 0xFFFF).to_bytes(2, "little") + (frames + b"\0")[:n]
+
+
+def seed_frames() -> dict[str, list[bytes]]:
+    """The valid frames behind the corpus, by kind: ``v2``, ``v1`` (MAVLink 1 where the message
+    fits it), ``signed``, ``forged`` (bad signatures), ``stale`` (signed far behind the receiver's
+    clock); what :mod:`flightsvc.lab.fuzz.live` mutates and sends as they are (deterministic)."""
+    return {"v2": _frames(), "v1": _frames(v1=True), "signed": _frames(signed_at=T0 + 1000),
+            "forged": _frames(signed_at=T0 + 100_000, forged=True),
+            "stale": _frames(signed_at=T0 - 20_000_000)}
 
 
 def seed_corpus() -> dict[str, list[bytes]]:

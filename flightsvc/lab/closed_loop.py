@@ -71,7 +71,7 @@ def with_truth(record: FrameRecord, truth: FrameTruth | None) -> FlightRecord:
         truth_centre_px=truth.centre_px if truth is not None else None,
         truth_offset_ned_m=truth.target_offset_ned_m if truth is not None else None,
         track_box=record.track_box, state=record.state, gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw,
-        process_ms=record.process_ms, geo_lat_lon=record.geo_lat_lon)
+        process_ms=record.process_ms, geo_lat_lon=record.geo_lat_lon, enhanced_region=record.enhanced_region)
 
 
 @dataclass(frozen=True, slots=True)

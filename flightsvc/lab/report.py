@@ -16,15 +16,18 @@ from flightsvc.lab.closed_loop import ClosedLoopResult, FlightRecord
 from perception.metrics import score_sequence
 from perception.types import Frame, TrackState
 
-__all__ = ["OverlayVideo", "summary", "tracking_accuracy", "write_plots", "write_report"]
+__all__ = ["OverlayVideo", "draw_overlay", "summary", "tracking_accuracy", "write_plots", "write_report"]
 
 GREEN = (0, 220, 0)
 RED = (0, 0, 255)
 YELLOW = (0, 220, 255)
+CYAN = (255, 220, 0)
 
 
 class OverlayVideo:
-    """MP4 of the rendered view: ground truth green, tracker red, image centre and ±5 % band."""
+    """MP4 of the rendered view as the tracker saw it: ground truth green, tracker red, image
+    centre and ±5 % band; a search region the tracker repaired (seed A's enhancement) is shown
+    repaired, framed in cyan."""
 
     def __init__(self, path: Path, width: int, height: int, fps: float, scale: int = 2) -> None:
         self.path = path
@@ -37,28 +40,37 @@ class OverlayVideo:
         self.frames = 0
 
     def __call__(self, frame: Frame, record: FlightRecord) -> None:
-        img = frame.image
-        bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
-        s = self.scale
-        out = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
-        h, w = out.shape[:2]
-        band = round(0.05 * w)
-        cv2.circle(out, (w // 2, h // 2), band, YELLOW, 1, cv2.LINE_AA)
-        cv2.drawMarker(out, (w // 2, h // 2), YELLOW, cv2.MARKER_CROSS, 12, 1)
-        for box, colour in ((record.truth_box, GREEN), (record.track_box, RED)):
-            if box is not None:
-                x, y, bw, bh = (round(v * s) for v in box)
-                cv2.rectangle(out, (x, y), (x + bw, y + bh), colour, 1)
-        text = (f"t={record.t_us / 1e6:5.2f}s {record.state.name:<10} "
-                f"yaw={math.degrees(record.gimbal_yaw_rad):6.1f} "
-                f"pitch={math.degrees(record.gimbal_pitch_rad):6.1f} {record.process_ms:4.0f}ms")
-        cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
-                    cv2.LINE_AA)
-        self._writer.write(np.ascontiguousarray(out))
+        self._writer.write(draw_overlay(frame, record, self.scale))
         self.frames += 1
 
     def close(self) -> None:
         self._writer.release()
+
+
+def draw_overlay(frame: Frame, record: FlightRecord, scale: int) -> npt.NDArray[np.uint8]:
+    """One overlay picture (:class:`OverlayVideo`): BGR, ``scale`` times the frame."""
+    img = frame.image
+    bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
+    s = scale
+    out = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
+    h, w = out.shape[:2]
+    band = round(0.05 * w)
+    cv2.circle(out, (w // 2, h // 2), band, YELLOW, 1, cv2.LINE_AA)
+    cv2.drawMarker(out, (w // 2, h // 2), YELLOW, cv2.MARKER_CROSS, 12, 1)
+    if record.enhanced_region is not None:
+        x, y, bw, bh = (round(v * s) for v in record.enhanced_region)
+        cv2.rectangle(out, (x, y), (x + bw, y + bh), CYAN, 1)
+        cv2.putText(out, "enhanced", (x + 2, max(y - 3, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.35, CYAN, 1,
+                    cv2.LINE_AA)
+    for box, colour in ((record.truth_box, GREEN), (record.track_box, RED)):
+        if box is not None:
+            x, y, bw, bh = (round(v * s) for v in box)
+            cv2.rectangle(out, (x, y), (x + bw, y + bh), colour, 1)
+    text = (f"t={record.t_us / 1e6:5.2f}s {record.state.name:<10} "
+            f"yaw={math.degrees(record.gimbal_yaw_rad):6.1f} "
+            f"pitch={math.degrees(record.gimbal_pitch_rad):6.1f} {record.process_ms:4.0f}ms")
+    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.ascontiguousarray(out)
 
 
 def _series(result: ClosedLoopResult) -> dict[str, npt.NDArray[np.float64]]:

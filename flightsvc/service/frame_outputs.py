@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 from flightsvc.drivers import AnnotatedSource, CameraModel, EventSource
 from flightsvc.recording import RecordedCommand
 from flightsvc.service.act import Actuator
+from flightsvc.service.perceive import Seen
 from flightsvc.service.publish import mqtt_commands
 from flightsvc.service.recorder import FrameItem, RecorderThread, open_recorder
 from flightsvc.service.records import FrameRecord, FrameSink
@@ -37,7 +38,7 @@ __all__ = ["FrameOutputs", "frame_record"]
 
 
 def frame_record(obs: Observation, result: TrackResult | None, act: Actuator, now: int, t0: int,
-                 fix: GeoFix | None) -> FrameRecord:
+                 fix: GeoFix | None, enhanced: tuple[int, int, int, int] | None = None) -> FrameRecord:
     """What the service keeps of a processed frame (:attr:`FlightService.records`)."""
     g = act.geo_state.gimbal()
     pitch, yaw = quat_to_euler_zyx(g.q_wxyz)[1:] if g is not None and g.valid else (math.nan, math.nan)
@@ -45,7 +46,7 @@ def frame_record(obs: Observation, result: TrackResult | None, act: Actuator, no
         t_us=obs.t_us, track_box=result.box.as_tuple() if result is not None and result.box else None,
         state=result.state if result is not None else TrackState.IDLE,
         gimbal_pitch_rad=pitch, gimbal_yaw_rad=yaw, process_ms=(now - t0) / 1e3,
-        geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None)
+        geo_lat_lon=(fix.lat_deg, fix.lon_deg) if fix is not None else None, enhanced_region=enhanced)
 
 
 class FrameOutputs:
@@ -91,12 +92,15 @@ class FrameOutputs:
                 self.mqtt = None
 
     async def frame(self, obs: Observation, result: TrackResult | None, command: RecordedCommand | None,
-                    act: Actuator, now: int, t0: int, state_us: int, fix: GeoFix | None) -> None:
+                    act: Actuator, now: int, t0: int, state_us: int, fix: GeoFix | None,
+                    seen: Seen | None = None) -> None:
         """A processed frame whose MAVLink outputs are out: the screens, the history, MQTT, the
-        recording and the frame sink."""
+        recording (the frame as it came) and the frame sink (the frame as the tracker saw it, when
+        it repaired a region: ``seen``)."""
         assert obs.frame is not None
         self._screens.offer(obs.frame, result)
-        record = frame_record(obs, result, act, now, t0, fix)
+        region = seen.region if seen is not None else None
+        record = frame_record(obs, result, act, now, t0, fix, region)
         self.history.append(record)
         if self.mqtt is not None and result is not None:
             with self._stats.timed("mqtt"):
@@ -108,4 +112,5 @@ class FrameOutputs:
                                               (fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
                                               if fix is not None else None))
         if self._frame_sink is not None:
-            await asyncio.to_thread(self._frame_sink, obs.frame, record)
+            shown = seen.obs.frame if seen is not None and region is not None else None
+            await asyncio.to_thread(self._frame_sink, shown if shown is not None else obs.frame, record)

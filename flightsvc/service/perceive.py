@@ -7,9 +7,11 @@ its CPU time is counted. At start :meth:`Perceiver.warm_up` builds a tracker and
 first frame (weights, JIT, FFT plans), and a fresh tracker is always kept ready, so the frame
 after a command costs what the others cost.
 
-The pipeline inside the worker: ``enhancer`` (the slot for exposure repair of the search region,
-seed A; none by default) → tracker update. The long-term layer (re-detection, seed C) belongs
-inside the tracker behind the same :class:`~perception.tracking.Tracker` contract: it reports
+The pipeline inside the worker: the tracker update; exposure repair of the search region (seed A)
+is part of the tracker when its spec asks for it (``enhance.method``: the registry wraps it in a
+:class:`~perception.enhance.EnhancedTracker`), and :attr:`Perceiver.seen` is then the frame as the
+tracker saw it, with the repaired region (the overlay video shows it). The long-term layer
+(re-detection, seed C) belongs inside the tracker behind the same :class:`~perception.tracking.Tracker` contract: it reports
 ``LOST`` (no box; a box it sends with it is dropped here) while the target is gone and
 ``REDETECTED`` on the frame it finds it again. The last TRACKING or REDETECTED box is the
 *reliable* box a failed tracker restarts from; a LOST result forgets it, so a tracker that fails
@@ -25,14 +27,15 @@ import sys
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
-from typing import Protocol, TypeVar
+from dataclasses import dataclass
+from typing import TypeVar
 
 from flightsvc.recording import CommandKind, RecordedCommand
 from flightsvc.stats import ServiceStats
 from perception.tracking import Tracker
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
-__all__ = ["Enhancer", "Perceiver"]
+__all__ = ["Perceiver", "Seen"]
 
 log = logging.getLogger(__name__)
 
@@ -42,19 +45,20 @@ _RELIABLE = frozenset({TrackState.TRACKING, TrackState.REDETECTED})
 """States whose box a failed tracker may restart from (the long-term layer verified a REDETECTED box)."""
 
 
-class Enhancer(Protocol):
-    """Repairs an observation before the tracker sees it (``box``: the tracker's last box)."""
+@dataclass(frozen=True, slots=True, eq=False)
+class Seen:
+    """The frame a tracker that repairs its input saw on the last update, and the repaired region
+    ``(x, y, w, h)`` pixels (``None``: nothing repaired on that frame)."""
 
-    def __call__(self, obs: Observation, box: BoxPx | None) -> Observation:
-        ...
+    obs: Observation
+    region: tuple[int, int, int, int] | None
 
 
 class Perceiver:
     """The tracker of one service: commands in, one :class:`TrackResult` per frame out."""
 
     def __init__(self, tracker: str, factory: Callable[[str], Tracker], stats: ServiceStats, *,
-                 threads: int | None = 1, executor: Executor | None = None,
-                 enhancer: Enhancer | None = None) -> None:
+                 threads: int | None = 1, executor: Executor | None = None) -> None:
         """``executor``: where tracker work runs (default: one ``perception`` thread, made by
         :meth:`start`); ``threads``: the tracker's numerical library's intra-op threads."""
         self.tracker_name = tracker
@@ -63,7 +67,8 @@ class Perceiver:
         self._threads = threads
         self._executor = executor
         self._own_executor = executor is None
-        self._enhancer = enhancer
+        self.seen: Seen | None = None
+        """What the tracker saw on the last update when it repairs its input (else ``None``)."""
         self.tracker: Tracker | None = None
         self.pending: tuple[CommandKind, BoxPx | None] | None = None
         """The last operator command since the previous frame; applied (and recorded) on the next."""
@@ -136,6 +141,7 @@ class Perceiver:
     async def process(self, obs: Observation) -> tuple[TrackResult | None, RecordedCommand | None]:
         """The frame's tracker output (``None``: not tracking) and the command applied on it."""
         command = self.take_command(obs.t_us)
+        self.seen = None
         result: TrackResult | None = None
         if command is not None and command.box is not None:
             generation = self.generation
@@ -240,14 +246,18 @@ class Perceiver:
         return tracker
 
     def _update(self, tracker: Tracker, obs: Observation) -> TrackResult:
-        if self._enhancer is not None:
-            obs = self._enhancer(obs, self.last.box if self.last is not None else None)
         with self._stats.timed("track"):
             result = tracker.update(obs)
-        # duck-typed (PhaseTimed): a runtime Protocol check on every frame costs more than this
+        # duck-typed (PhaseTimed, EnhancedTracker): a runtime Protocol check on every frame costs
+        # more than this
         phases: Mapping[str, float] | None = getattr(tracker, "last_phase_ms", None)
         if phases is not None and "voxelise" in phases:
             self._stats.observe("voxelise", phases["voxelise"])
+        if phases is not None and "enhance" in phases:
+            self._stats.observe("enhance", phases["enhance"])
+        seen: Observation | None = getattr(tracker, "last_input", None)
+        region: tuple[int, int, int, int] | None = getattr(tracker, "last_region", None)
+        self.seen = None if seen is None else Seen(seen, region)
         return result
 
     def _timed(self, fn: Callable[..., T], *args: object) -> T:

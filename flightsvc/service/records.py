@@ -23,6 +23,9 @@ class FrameRecord:
     gimbal_yaw_rad: float
     process_ms: float
     geo_lat_lon: tuple[float, float] | None
+    enhanced_region: tuple[int, int, int, int] | None
+    """The search region the tracker repaired on this frame, ``(x, y, w, h)`` pixels (``None``:
+    none; ``enhance.method`` off)."""
 
 
 FrameSink = Callable[[Frame, FrameRecord], None]

@@ -27,7 +27,7 @@ from flightsvc.service.config import ComponentConfig
 from flightsvc.service.frame_outputs import FrameOutputs
 from flightsvc.service.lifecycle import Lifecycle
 from flightsvc.service.observe import Intake
-from flightsvc.service.perceive import Enhancer, Perceiver
+from flightsvc.service.perceive import Perceiver
 from flightsvc.service.publish import DropWatch, ErrorTally, Vitals, collect_stats, health
 from flightsvc.service.records import FrameRecord, FrameSink
 from flightsvc.service.supervise import Loop, SourceEnded, every_tick, supervise
@@ -109,7 +109,7 @@ class FlightService(Lifecycle):
                  clock: Callable[[], int] = monotonic_us, frame_sink: FrameSink | None = None,
                  mqtt: MqttConfig | None = None, record_dir: Path | None = None,
                  record_info: Mapping[str, object] | None = None,
-                 metrics: MetricsEndpoint | None = None, enhancer: Enhancer | None = None) -> None:
+                 metrics: MetricsEndpoint | None = None) -> None:
         """``source`` is entered by :meth:`run`; ``replay`` feeds recorded telemetry and commands
         (:mod:`flightsvc.replay`); ``record_dir`` records the flight (canonical format, with
         ``record_info`` added to ``meta.json`` ``info``); ``metrics`` serves :attr:`stats` on
@@ -122,7 +122,7 @@ class FlightService(Lifecycle):
         self.intake = Intake(source, self.stats, on_down=self._source_down)
         self.events = self.intake.events
         self.perceiver = Perceiver(config.tracker, tracker_factory, self.stats,
-                                   threads=config.perception_threads, enhancer=enhancer)
+                                   threads=config.perception_threads)
         self.out = Outbox(self.stats.observe, gimbal_control=config.gimbal_control)
         self.out.record = self._record_mavlink
         self._commands = OperatorCommands(self.perceiver, self.stats, lambda: self.act)
@@ -332,7 +332,7 @@ class FlightService(Lifecycle):
             fix = self._act_on(result, now, state_us, t0, origin_ns)
             if self._link is not None:
                 self.act.send_due(now)
-        await self._outputs.frame(obs, result, command, self.act, now, t0, state_us, fix)
+        await self._outputs.frame(obs, result, command, self.act, now, t0, state_us, fix, self.perceiver.seen)
 
     def _act_on(self, result: TrackResult | None, now: int, state_us: int, t0: int,
                 origin_ns: int) -> GeoFix | None:

@@ -31,6 +31,7 @@ DEFAULT_STAGES: Final[tuple[str, ...]] = (
     "events",           # the frame's event packet assembled
     "track",            # tracker update (in the perception worker)
     "voxelise",         # of which: events → voxel patches (trackers that report it)
+    "enhance",          # of which: search-region enhancement (trackers with enhance.method on)
     "act",              # result → tracking status, gimbal step, geolocation, MAVLink encode + send
     "mqtt",             # result → MQTT track message queued
     "record",           # frame, events, result → recorder queue

@@ -22,6 +22,10 @@ class EnhancedTracker:
         self.enhancer = enhancer
         self.name = f"{inner.name}+{enhancer.config.method}"
         self.last_phase_ms: Mapping[str, float] = {}
+        self.last_input: Observation | None = None
+        """The observation ``inner`` got on the last update (repaired or not)."""
+        self.last_region: tuple[int, int, int, int] | None = None
+        """The region repaired on the last update, ``(x, y, w, h)`` pixels (``None``: none)."""
         self._box: BoxPx | None = None
 
     def initialize(self, obs: Observation, box: BoxPx) -> None:
@@ -35,6 +39,9 @@ class EnhancedTracker:
         start = time.perf_counter()
         seen = self.enhancer(obs, self._box)
         spent = (time.perf_counter() - start) * 1e3
+        last = self.enhancer.last
+        r = last.region if seen is not obs and last is not None else None
+        self.last_input, self.last_region = seen, None if r is None else (r.x0, r.y0, r.w, r.h)
         result = self.inner.update(seen)
         self._box = result.box
         inner_phases: Mapping[str, float] = getattr(self.inner, "last_phase_ms", {})

@@ -22,7 +22,7 @@ def _rec(t_s: float, u: float | None) -> FlightRecord:
         t_us=round(t_s * 1e6), truth_box=None,
         truth_centre_px=None if u is None else (u, 49.5), truth_offset_ned_m=None, track_box=None,
         state=TrackState.TRACKING, gimbal_pitch_rad=0.0, gimbal_yaw_rad=0.0, process_ms=0.0,
-        geo_lat_lon=None,
+        geo_lat_lon=None, enhanced_region=None,
     )
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flightsvc.lab.closed_loop import ClosedLoopResult, FlightRecord, loop_metrics
-from flightsvc.lab.report import OverlayVideo, summary, write_report
+from flightsvc.lab.report import CYAN, OverlayVideo, draw_overlay, summary, write_report
 from flightsvc.lab.synthetic import SyntheticCamera
 from perception.types import TrackState
 from sim.mock_autopilot import Flavour, Recorder
@@ -23,7 +23,8 @@ def _result(n: int = 40) -> ClosedLoopResult:
             t_us=i * 100_000, truth_box=(u - 5, 45, 10, 10), truth_centre_px=(u, 49.5),
             truth_offset_ned_m=(10.0, 0.0, 40.0), track_box=(u - 5, 45, 10, 10),
             state=TrackState.TRACKING, gimbal_pitch_rad=-0.9, gimbal_yaw_rad=0.01 * i,
-            process_ms=10.0 + i % 3, geo_lat_lon=None))
+            process_ms=10.0 + i % 3, geo_lat_lon=None,
+            enhanced_region=(20, 20, 30, 30) if i == 5 else None))
     return ClosedLoopResult(
         recorder=Recorder(), flavour=Flavour.PX4, ack_result=0, records=recs, command_t_us=0,
         width=100, height=100, message_counts={"HEARTBEAT": 4},
@@ -78,3 +79,13 @@ def test_overlay_video_is_readable(tmp_path: Path) -> None:
         assert img.shape == (96, 128, 3)  # scaled x2
         assert np.any(img[..., 1] > 200)  # the drawn overlay is there
     assert frames == 5
+
+
+def test_overlay_frames_the_repaired_region_in_cyan() -> None:
+    from perception.types import Frame, Modality
+
+    recs = _result(6).records
+    frame = Frame(0, np.full((100, 100), 90, np.uint8), Modality.GRAY)
+    plain, marked = draw_overlay(frame, recs[4], 2), draw_overlay(frame, recs[5], 2)  # 5 is enhanced
+    cyan = lambda img: int(np.all(img == np.array(CYAN, np.uint8), axis=2).sum())  # noqa: E731
+    assert cyan(plain) == 0 and cyan(marked) > 3 * 60  # the region's outline, 60 px a side at x2

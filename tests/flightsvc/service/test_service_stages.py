@@ -8,6 +8,7 @@ from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -123,17 +124,35 @@ def test_warm_up_runs_a_tracker_that_then_starts_the_first_command() -> None:
     assert p.tracker is built[1]
 
 
-def test_the_enhancer_sees_each_frame_before_the_tracker() -> None:
-    def brighten(obs: Observation, box: BoxPx | None) -> Observation:
-        assert box is not None  # the tracker's last box, to enhance around
-        assert obs.frame is not None
-        return Observation(obs.t_us, Frame(obs.t_us, obs.frame.image + 100, obs.frame.modality), None)
+def test_a_tracker_that_repairs_its_input_shows_the_perceiver_what_it_saw() -> None:
+    from perception.enhance import EnhanceConfig, EnhancedTracker, RegionEnhancer
 
-    p, built = _perceiver(enhancer=brighten)
-    p.command(BoxPx(10, 20, 8, 6))
-    asyncio.run(p.process(_obs(0, value=1)))
-    asyncio.run(p.process(_obs(100, value=2)))
-    assert built[0].seen == [102] and p.tracker is built[0]
+    rng = np.random.default_rng(0)
+    scene = cv2.resize(rng.uniform(60, 200, (H // 8, W // 8)).astype(np.uint8), (W, H),
+                       interpolation=cv2.INTER_NEAREST)
+    dark = np.clip(((scene / 255.0) ** 2.2 / 50) ** (1 / 2.2) * 255, 0, 255).astype(np.uint8)
+    stubs: list[StubTracker] = []
+
+    def factory(name: str) -> EnhancedTracker:
+        stubs.append(StubTracker(len(stubs)))
+        return EnhancedTracker(stubs[-1], RegionEnhancer(EnhanceConfig(method="classical", keypoints="rgb")))
+
+    p = Perceiver("stub", factory, ServiceStats(), executor=InlineExecutor(), threads=None)
+    p.start()
+    frame = lambda t, img: Observation(t, Frame(t, img, Modality.GRAY), None)  # noqa: E731
+    p.command(BoxPx(20, 10, 12, 10))
+    asyncio.run(p.process(frame(0, scene)))
+    assert p.seen is None  # a start, not an update
+    for t in (100, 200, 300):
+        asyncio.run(p.process(frame(t, scene)))
+        assert p.seen is not None and p.seen.region is None  # well exposed: nothing repaired
+    asyncio.run(p.process(frame(400, dark)))
+    assert p.seen is not None and p.seen.region is not None
+    x, y, w, h = p.seen.region
+    assert p.seen.obs.frame is not None
+    repaired = p.seen.obs.frame.image[y:y + h, x:x + w].astype(float)
+    truth = scene[y:y + h, x:x + w].astype(float)
+    assert np.abs(repaired - truth).mean() < 0.3 * np.abs(dark[y:y + h, x:x + w] - truth).mean()
 
 
 # ------------------------------------------------------------------------------ act

@@ -31,7 +31,8 @@ Rules implemented (DESIGN.md "MAVLink roles and flows", reference/MAVLINK.md §1
   geometry in 0..1 (origin top-left), top-left before bottom-right, a target at least
   ``min_target_px`` (2) wide and high inside the image (a point: its radius, or
   ``default_point_radius``, clipped to the image); NaN where a value is required → DENIED with the
-  reason. Refusals are logged rate-limited (``refusal_log_burst`` lines per interval, then a count).
+  reason. Refusals (commands from a sysid outside ``allowed_system_ids`` included) are logged
+  rate-limited (``refusal_log_burst`` lines per interval, then a count).
   Accepted commands surface as typed requests (:meth:`drain_requests`); the tracker's state comes
   back through :meth:`update_track`, and a fresh result goes out on its stream at the next
   :meth:`poll` (token bucket: the requested rate kept, see ``stream_burst``).
@@ -257,9 +258,10 @@ class CameraComponent:
             return []
         broadcast = cmd.target_system == 0 or cmd.target_component == 0
         allowed = self.config.allowed_system_ids
-        if allowed is not None and cmd.src_system not in allowed:
+        if allowed is not None and cmd.src_system not in allowed:  # a refusal: logged rate-limited
             self.stats.ignored_not_allowed += 1
-            logger.info("ignoring command %d from sysid %d (not in allow-list)", cmd.command, cmd.src_system)
+            self._refusals.log(
+                f"ignoring command {cmd.command} from sysid {cmd.src_system} (not in allow-list)", now_us)
             return []
 
         handler = self._handlers.get(cmd.command)

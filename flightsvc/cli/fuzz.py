@@ -1,8 +1,10 @@
-"""``flightsvc fuzz``: coverage-guided MAVLink fuzzing (atheris) and the file-reader robustness sweep."""
+"""``flightsvc fuzz``: coverage-guided MAVLink fuzzing (atheris), the file-reader robustness sweep and
+the live flood of hostile datagrams at a running service."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +44,48 @@ def _cmd_fuzz_files(args: argparse.Namespace) -> int:
     return 1 if report.problems() else 0
 
 
+def _cmd_fuzz_live(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flightsvc.lab.fuzz.live import LiveFuzzConfig, LiveFuzzError, run_live_fuzz
+
+    width, height = _size(args.size)
+    try:
+        cfg = LiveFuzzConfig(
+            datagrams=args.datagrams, rate_hz=args.rate, seconds=args.seconds, phase_s=args.phase,
+            seed=args.seed, flood_nice=args.nice, width=width, height=height, fps=args.fps,
+            events=args.events, tracker=args.tracker, flavour=args.flavour, allow_list=args.allow_list,
+            log=Path(args.log) if args.log else None)
+    except ValueError as exc:
+        raise SystemExit(f"fuzz live: {exc}") from None
+    mock_log = logging.getLogger("sim.mock_autopilot")
+    level = mock_log.level
+    if not args.verbose:  # the mock's gimbal manager logs every change of control the flood causes
+        mock_log.setLevel(logging.WARNING)
+    try:
+        report = asyncio.run(run_live_fuzz(cfg, progress=print))
+    except LiveFuzzError as exc:
+        raise SystemExit(f"fuzz live: {exc}") from None
+    finally:
+        mock_log.setLevel(level)
+    print("\n".join(report.lines()))
+    if args.json:
+        report.write_json(Path(args.json))
+        print(f"report in {args.json}")
+    return 0 if report.ok else 1
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--size must be WxH, got {text!r}") from None
+    return w, h
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``fuzz`` command group to the top-level subparsers."""
-    fuzz = sub.add_parser("fuzz", help="fuzz the MAVLink code (atheris) and the file readers")
+    fuzz = sub.add_parser("fuzz", help="fuzz the MAVLink code (atheris), the file readers and a live service")
     fsub = fuzz.add_subparsers(dest="fuzz_command", required=True, metavar="WHAT")
     mav = fsub.add_parser("mavlink", help="atheris campaign on the codec, camera and gimbal harnesses")
     mav.add_argument("--seconds", type=float, default=600.0, help="total time, shared by the targets")
@@ -61,3 +102,22 @@ def add_parser(sub: Any) -> None:
     files.add_argument("--timeout", type=float, default=10.0, help="seconds one read may take")
     files.add_argument("--work", default="fuzz_files", help="directory for the generated inputs")
     files.set_defaults(func=_cmd_fuzz_files)
+    live = fsub.add_parser("live", help="hostile datagrams at a running service while a GCS tracks "
+                                        "a target: crashes, exceptions, status rate and ACK latency")
+    live.add_argument("--datagrams", type=int, default=100_000, help="hostile datagrams to send")
+    live.add_argument("--rate", type=float, default=4_000.0, help="datagrams per second")
+    live.add_argument("--seconds", type=float, default=120.0, help="cap on the flood's duration")
+    live.add_argument("--phase", type=float, default=10.0, help="seconds measured before and after")
+    live.add_argument("--seed", type=int, default=0, help="seed of the hostile datagrams")
+    live.add_argument("--nice", type=int, default=10, help="niceness of the flooder process")
+    live.add_argument("--size", default="320x240", help="synthetic camera image size WxH")
+    live.add_argument("--fps", type=float, default=15.0, help="synthetic camera frame rate")
+    live.add_argument("--events", action="store_true", help="also simulate the event camera")
+    live.add_argument("--tracker", default="fusion", help="the service's tracker")
+    live.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot",
+                      help="the mock autopilot's flavour")
+    live.add_argument("--allow-list", action="store_true",
+                      help="run the service with --allow-sysid of the GCS (hostile commands refused)")
+    live.add_argument("--log", metavar="FILE", help="keep the service's log there")
+    live.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    live.set_defaults(func=_cmd_fuzz_live)

@@ -493,3 +493,23 @@ def test_refusals_are_logged_rate_limited(caplog: pytest.LogCaptureFixture) -> N
     summaries = [r for r in caplog.records if "more commands refused" in r.getMessage()]
     assert [r.getMessage().split()[0] for r in summaries] == ["197"]
     assert rig.cam.stats.denied_bad_input == 201
+
+
+def test_allow_list_refusals_are_logged_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
+    """``fuzz live --allow-list``: every hostile command from a stranger wrote one INFO line (1,721
+    lines for 4,000 datagrams); they are refusals like the others, counted and rate-limited."""
+    rig = Rig(CameraConfig(system_id=1, allowed_system_ids=frozenset({255}), refusal_log_burst=3,
+                           refusal_log_interval_us=1_000_000))
+    stranger = Gcs(sysid=42, compid=190)
+    with caplog.at_level(logging.INFO, logger="mav_bridge.camera"):
+        for k in range(200):
+            rig.now_us += 1_000
+            assert rig.send(stranger.cmd(2005, 0.1, k / 1000, 0.2, 0.2)) == []  # ignored: no ACK
+        lines = [r for r in caplog.records if "not in allow-list" in r.getMessage()]
+        assert len(lines) == 3
+        rig.now_us += 1_000_000
+        rig.send(stranger.cmd(2010))
+    summaries = [r for r in caplog.records if "more commands refused" in r.getMessage()]
+    assert [r.getMessage().split()[0] for r in summaries] == ["197"]
+    assert rig.cam.stats.ignored_not_allowed == 201
+    assert acks(rig.send(rig.gcs.cmd(2010))) == [(2010, ACCEPTED)]  # the allowed GCS still obeyed

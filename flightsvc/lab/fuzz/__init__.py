@@ -6,8 +6,11 @@
 * :mod:`~flightsvc.lab.fuzz.campaign`: coverage-guided runs of those harnesses with atheris, one
   subprocess per target (:mod:`~flightsvc.lab.fuzz.worker`), and what libFuzzer reported;
 * :mod:`~flightsvc.lab.fuzz.files`: truncated, bit-flipped and wrong-typed inputs for every file
-  reader, each outcome classified (clean error naming the file, read, or a leak).
+  reader, each outcome classified (clean error naming the file, read, or a leak);
+* :mod:`~flightsvc.lab.fuzz.live`: hostile datagrams thrown at a running service (a child
+  process) while the mock ground station tracks, and what the ground station sees meanwhile.
 
 This package imports nothing on import: the atheris worker must instrument the code under test
-before it is imported. Run from ``flightsvc fuzz mavlink`` / ``flightsvc fuzz files``.
+before it is imported. Run from ``flightsvc fuzz mavlink`` / ``flightsvc fuzz files`` /
+``flightsvc fuzz live``.
 """

@@ -247,8 +247,8 @@ def add_parser(sub: Any) -> None:
                          "(one torch thread)")
     t_enh.add_argument("--steps", type=positive_int, default=1500, help="Adam steps (default 1500)")
     t_enh.add_argument("--seed", type=int, default=0)
-    t_enh.add_argument("--seed-sets", dest="seed_sets", type=seed_sets, default=2,
-                       help="hdr-train seed sets to render, the last held out (default 2)")
+    t_enh.add_argument("--seed-sets", dest="seed_sets", type=seed_sets, default=3,
+                       help="hdr-train seed sets to render, the last held out (default 3)")
     t_enh.add_argument("--max-sequences", dest="max_sequences", type=positive_int,
                        help="only the first N hdr-train scenarios per seed set (smoke runs)")
     t_enh.add_argument("--minutes", type=float, default=25.0,

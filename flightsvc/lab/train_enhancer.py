@@ -64,7 +64,7 @@ class EnhancerTrainConfig:
     lr: float = 2e-3
     alpha: float = 0.05
     seed: int = 0
-    seed_sets: int = 2
+    seed_sets: int = 3
     max_sequences: int | None = None
     synthetic_p: float = 0.5
     jitter: float = 0.1

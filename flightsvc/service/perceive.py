@@ -11,9 +11,10 @@ The pipeline inside the worker: the tracker update; exposure repair of the searc
 is part of the tracker when its spec asks for it (``enhance.method``: the registry wraps it in a
 :class:`~perception.enhance.EnhancedTracker`), and :attr:`Perceiver.seen` is then the frame as the
 tracker saw it, with the repaired region (the overlay video shows it). The long-term layer
-(re-detection, seed C) belongs inside the tracker behind the same :class:`~perception.tracking.Tracker` contract: it reports
-``LOST`` (no box; a box it sends with it is dropped here) while the target is gone and
-``REDETECTED`` on the frame it finds it again. The last TRACKING or REDETECTED box is the
+(re-detection, seed C) belongs inside the tracker behind the same
+:class:`~perception.tracking.Tracker` contract: it reports ``LOST`` (no box; a box it sends with
+it is dropped here) while the target is gone and ``REDETECTED`` on the frame it finds it again.
+The last TRACKING or REDETECTED box is the
 *reliable* box a failed tracker restarts from; a LOST result forgets it, so a tracker that fails
 while the target is lost is given up (:attr:`Perceiver.gave_up`) rather than restarted on a box
 from before the loss.

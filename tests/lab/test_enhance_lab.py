@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from flightsvc.cli import main as cli_main
 from flightsvc.lab import train_enhancer as te
@@ -90,6 +91,9 @@ def test_train_enhancer_end_to_end_on_two_tiny_sequences(monkeypatch: pytest.Mon
     assert prov["steps_done"] == 30 and prov["samples"]["train"] >= 4
     assert set(prov["validation_psnr_db"]) == {"none", "classical", "unet", "samples"}
     assert not net.training
+    again, _ = te.train_enhancer(cfg, command="test")  # seeded: the same weights again
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), again.state_dict().values(),
+                                                 strict=True))
 
 
 def test_quality_rows_are_paired_and_the_worst_frame_is_drawn(tunnel: object, tmp_path: Path) -> None:
@@ -141,3 +145,14 @@ def test_eval_enhance_flag_runs_the_wrapped_tracker(tmp_path: Path, tunnel: obje
                      "--json", str(out), "-q"]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert {r["tracker"] for r in rows} == {"frames:enhance.method=classical", "csrt"}
+
+
+def test_enhance_bench_times_every_frame_and_repairs_the_degraded_ones() -> None:
+    from flightsvc.lab.bench_enhance import _schedule, run_enhance_bench
+
+    flags = _schedule(100, 0.3, 3)
+    assert not flags[:10].any() and 0.2 < flags.mean() < 0.35
+    (row,) = run_enhance_bench({"classical": None}, frames=40, repeats=1)
+    assert row.method == "classical" and row.degraded == int(_schedule(40, 0.3, 3).sum())
+    assert 0 < row.repaired <= row.degraded
+    assert row.p99_degraded_ms >= row.p50_degraded_ms > 0 and row.mean_all_ms > 0

@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from flightsvc.cli._args import key_value, size_wh, tracker_spec
+from flightsvc.cli._args import key_value, positive_float, size_wh, tracker_spec
 
 if TYPE_CHECKING:
     pass
@@ -44,7 +44,8 @@ def _cmd_bench_service(args: argparse.Namespace) -> int:
                              source_options=tuple(args.option or ()), source=args.source,
                              input=Path(args.input) if replay else None,
                              profile=Path(args.profile) if args.profile else None,
-                             record=Path(args.record) if args.record else None)
+                             record=Path(args.record) if args.record else None,
+                             tracker_period_ms=args.tracker_period_ms)
 
     def progress(line: str) -> None:
         if not args.quiet:
@@ -166,6 +167,9 @@ def add_parser(sub: Any) -> None:
     b_svc.add_argument("--record", metavar="DIR",
                        help="the service records the flight to DIR (a new directory), so the "
                             "recorder's cost is in the figures")
+    b_svc.add_argument("--tracker-period-ms", type=positive_float, metavar="MS",
+                       help="fault injection: every tracker update takes at least MS (200: 5 fps); "
+                            "with --option event_flood_hz=2e7 the overload bench")
     b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_svc.set_defaults(func=_cmd_bench_service)

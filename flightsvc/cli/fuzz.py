@@ -8,6 +8,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from flightsvc.cli._args import size_wh
+
 
 def _cmd_fuzz_mavlink(args: argparse.Namespace) -> int:
     from flightsvc.lab.fuzz.campaign import CAMPAIGN_TARGETS, campaign_table, replay, run_campaign
@@ -49,7 +51,7 @@ def _cmd_fuzz_live(args: argparse.Namespace) -> int:
 
     from flightsvc.lab.fuzz.live import LiveFuzzConfig, LiveFuzzError, run_live_fuzz
 
-    width, height = _size(args.size)
+    width, height = args.size
     try:
         cfg = LiveFuzzConfig(
             datagrams=args.datagrams, rate_hz=args.rate, seconds=args.seconds, phase_s=args.phase,
@@ -73,14 +75,6 @@ def _cmd_fuzz_live(args: argparse.Namespace) -> int:
         report.write_json(Path(args.json))
         print(f"report in {args.json}")
     return 0 if report.ok else 1
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise SystemExit(f"--size must be WxH, got {text!r}") from None
-    return w, h
 
 
 def add_parser(sub: Any) -> None:
@@ -110,7 +104,8 @@ def add_parser(sub: Any) -> None:
     live.add_argument("--phase", type=float, default=10.0, help="seconds measured before and after")
     live.add_argument("--seed", type=int, default=0, help="seed of the hostile datagrams")
     live.add_argument("--nice", type=int, default=10, help="niceness of the flooder process")
-    live.add_argument("--size", default="320x240", help="synthetic camera image size WxH")
+    live.add_argument("--size", type=size_wh, default=(320, 240), metavar="WxH",
+                      help="synthetic camera image size (default 320x240)")
     live.add_argument("--fps", type=float, default=15.0, help="synthetic camera frame rate")
     live.add_argument("--events", action="store_true", help="also simulate the event camera")
     live.add_argument("--tracker", default="fusion", help="the service's tracker")

@@ -9,14 +9,17 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from flightsvc.cli._args import key_value, size_wh, tracker_spec
+from flightsvc.cli._args import key_value, positive_float, size_wh, tracker_spec
 from flightsvc.service.config import DEFAULT_TRACKER
 from flightsvc.trackers import parse_tracker_spec
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from flightsvc.config import Config
     from flightsvc.drivers import FrameSource
     from mav_bridge import GimbalFlavour
+    from perception.tracking import Tracker
 
 log = logging.getLogger("flightsvc")
 
@@ -86,6 +89,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from flightsvc.cli._logging import setup_logging
     from flightsvc.config import component_config, log_settings, metrics_endpoint, mqtt_config
     from flightsvc.service import FlightService
+    from flightsvc.trackers import make_tracker
+    from flightsvc.trackers.faults import slowed_factory
 
     cfg = run_config(args)
     setup_logging(*log_settings(cfg, verbose=args.verbose, json=args.log_json))
@@ -94,7 +99,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mqtt_cfg = mqtt_config(cfg)
     metrics = metrics_endpoint(cfg)
     source = _live_source(cfg)
-    svc = FlightService(comp, source, mqtt=mqtt_cfg, record_dir=cfg.record.dir, metrics=metrics)
+    factory: Callable[[str], Tracker] = make_tracker
+    if args.fault_tracker_period_ms is not None:
+        factory = slowed_factory(make_tracker, args.fault_tracker_period_ms / 1e3)
+        log.warning("fault injection: every tracker update padded to %g ms",
+                    args.fault_tracker_period_ms)
+    svc = FlightService(comp, source, mqtt=mqtt_cfg, record_dir=cfg.record.dir, metrics=metrics,
+                        tracker_factory=factory)
     log.info("camera component %d on %s, source %s, tracker %s%s%s%s", comp.component_id,
              comp.mavlink_url, cfg.source.driver, comp.tracker,
              f", MQTT {cfg.mqtt.url}" if mqtt_cfg else "",
@@ -229,6 +240,8 @@ def add_run_options(run: argparse.ArgumentParser) -> None:
                      help="send LANDING_TARGET angles for precision landing on the tracked target")
     run.add_argument("--seed", type=int, help="synthetic scene seed [source.options.seed] (default 7)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run.add_argument("--fault-tracker-period-ms", type=positive_float, metavar="MS",
+                     help="fault injection (overload benches): every tracker update takes at least MS")
 
 
 def add_parser(sub: Any) -> None:

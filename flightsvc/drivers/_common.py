@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import threading
 from collections.abc import AsyncIterator
@@ -69,6 +70,8 @@ class QueuedSource:
             event_packets_received=b.event_packets_received + (e.received if e is not None else 0),
             event_packets_dropped=b.event_packets_dropped + (e.dropped if e is not None else 0),
             events_dropped=b.events_dropped + (e.dropped_units if e is not None else 0),
+            events_received=b.events_received + (e.received_units if e is not None else 0),
+            events_queued=e.units if e is not None else 0,
         )
 
     @property
@@ -108,7 +111,9 @@ class QueuedSource:
         await self._stop()
         await self._close()
         self._end_streams(None)
-        self._before = self.stats
+        st = self.stats  # events still queued are lost with the old queue: count them dropped
+        self._before = dataclasses.replace(st, events_dropped=st.events_dropped + st.events_queued,
+                                           events_queued=0)
         self._frame_slot = LatestFrame(f"{self.driver_name} frames")
         self._event_queue = (BoundedEvents(self._event_capacity, f"{self.driver_name} events")
                              if self._with_events else None)

@@ -196,7 +196,8 @@ class LatestFrame(_Stream, Generic[T]):
 
 class BoundedQueue(_Stream, Generic[T]):
     """FIFO holding at most ``capacity`` units (``weight(item)`` each, default 1), dropping the
-    oldest items to make room. Counters: ``received``/``dropped`` items, ``dropped_units``."""
+    oldest items to make room. Counters: ``received``/``dropped`` items, ``received_units`` /
+    ``dropped_units``; :attr:`units` is what it holds now."""
 
     def __init__(self, capacity: int, what: str = "queue",
                  weight: Callable[[T], int] | None = None) -> None:
@@ -208,11 +209,17 @@ class BoundedQueue(_Stream, Generic[T]):
         self._items: collections.deque[tuple[T, int]] = collections.deque()
         self._units = 0
         self.received = 0
+        self.received_units = 0
         self.dropped = 0
         self.dropped_units = 0
 
     def __len__(self) -> int:
         return len(self._items)
+
+    @property
+    def units(self) -> int:
+        """Units (events, for :class:`BoundedEvents`) queued now."""
+        return self._units
 
     def put_nowait(self, item: T) -> None:
         """Append ``item`` (loop thread), dropping the oldest to stay within ``capacity``; an item
@@ -228,6 +235,7 @@ class BoundedQueue(_Stream, Generic[T]):
         self._items.append((item, w))
         self._units += w
         self.received += 1
+        self.received_units += w
         self._ready.set()
 
     def put_threadsafe(self, item: T) -> bool:

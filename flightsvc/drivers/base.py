@@ -36,6 +36,7 @@ sense; a third-party driver without them still works):
 
 from __future__ import annotations
 
+import asyncio
 import enum
 import math
 from collections.abc import AsyncGenerator, AsyncIterator, Callable, Mapping
@@ -125,6 +126,11 @@ class SourceStats:
     event_packets_dropped: int = 0
     events_dropped: int = 0
     """Events in the dropped packets (the queue bound is in events)."""
+    events_received: int = 0
+    """Events in the received packets: those handed on, plus ``events_dropped``, plus those
+    still queued (``events_queued``)."""
+    events_queued: int = 0
+    """Events in the queue now (a gauge: not carried over a restart)."""
 
 
 @runtime_checkable
@@ -274,6 +280,11 @@ class Driver:
     options: Mapping[str, str] = field(default_factory=dict)
 
 
+JOIN_INLINE_EVENTS = 100_000
+"""Event packets of a frame joined on the event loop below this many events, in a worker thread
+above (an event flood: tens of ms of copying that would delay heartbeats and ACKs)."""
+
+
 def _join(packets: list[EventPacket], t0_us: int, t1_us: int) -> EventPacket:
     """Events of ``packets`` (in time order, possibly with gaps from drops) in ``[t0_us, t1_us)``."""
     first = packets[0]
@@ -302,7 +313,10 @@ async def observations(frames: FrameSource, events: EventSource | None = None, *
             if carry:
                 t0 = carry[0].t0_us if prev_t is None else prev_t
                 t0 = min(t0, frame.t_us)
-                ev = _join(carry, t0, frame.t_us)
+                if sum(len(p) for p in carry) < JOIN_INLINE_EVENTS:
+                    ev = _join(carry, t0, frame.t_us)
+                else:  # copying and checking millions of events would stall the event loop
+                    ev = await asyncio.to_thread(_join, carry, t0, frame.t_us)
                 carry = [p for p in carry if p.t1_us > frame.t_us]
             else:
                 sensor_w, sensor_h = events.sensor_size

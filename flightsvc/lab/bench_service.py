@@ -40,7 +40,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import itertools
 import math
 import os
 import signal
@@ -58,6 +57,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flightsvc.errors import FlightsvcError
+from flightsvc.lab._bench_gcs import CAMERA, count, gimbal_rate_deg_s, heartbeats, setpoints
 from flightsvc.lab.bench_service_report import Quantiles, ServiceBenchConfig, ServiceBenchReport
 from flightsvc.stats import MetricsReading, scrape_metrics
 
@@ -66,8 +66,6 @@ if TYPE_CHECKING:
 
 __all__ = ["BenchError", "ServiceBenchConfig", "ServiceBenchReport", "run_service_bench"]
 
-CAMERA = (1, 100)
-"""The child's camera component: system 1 (outbound link, no --sysid), component 100."""
 _MAV_CMD_REQUEST_MESSAGE = 512
 _CAMERA_INFORMATION = 259
 _TRACKING_STATUS_ACTIVE = 1
@@ -126,6 +124,8 @@ def service_command(cfg: ServiceBenchConfig, mavlink_port: int, metrics_port: in
         *(arg for key, value in cfg.source_options for arg in ("--option", f"{key}={value}")),
         "--duration", f"{max_duration_s:.0f}",
         *(["--record", str(cfg.record)] if cfg.record is not None else []),
+        *(["--fault-tracker-period-ms", f"{cfg.tracker_period_ms:g}"]
+          if cfg.tracker_period_ms is not None else []),
     ]
 
 
@@ -330,8 +330,8 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                 child_alive()
                 first = await scrape_metrics("127.0.0.1", metrics_port)
                 w0, cpu0, bench0 = time.monotonic(), _proc_cpu_s(proc.pid), time.process_time()
-                rx0 = _count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
-                sp0 = _setpoints(mock)
+                rx0 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
+                sp0 = setpoints(mock)
                 last_print = w0
                 prev = first
                 while (now := time.monotonic()) < w0 + cfg.seconds:
@@ -346,8 +346,8 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                 last = await scrape_metrics("127.0.0.1", metrics_port)
                 cpu1, bench1 = _proc_cpu_s(proc.pid), time.process_time()
                 rss = _proc_peak_rss_mb(proc.pid)
-                rx1 = _count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
-                sp1 = _setpoints(mock)
+                rx1 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
+                sp1 = setpoints(mock)
                 statuses = mock.recorder.messages(
                     "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX, since_us=round(w0 * 1e6),
                     until_us=round(w1 * 1e6))
@@ -397,10 +397,11 @@ async def run_service_bench(cfg: ServiceBenchConfig,
         bench_cpu_percent=(bench1 - bench0) / window * 100.0,
         tracker_state_end=state.value if state is not None else None,
         status_received=rx1 - rx0, setpoints_received=sp1 - sp0,
-        gimbal_rate_deg_s=_gimbal_rate_deg_s(mock, w0, w1),
+        gimbal_rate_deg_s=gimbal_rate_deg_s(mock, w0, w1),
         status_active=len(active), status_on_target=on_target,
         extra={"scene_time_at_command_s": t_cmd / 1e6, "status_hz_requested": status_hz,
-               "track_box_px": list(b.as_tuple())},
+               "track_box_px": list(b.as_tuple()), **heartbeats(mock, w0, w1),
+               **_event_accounting(first, last)},
     )
 
 
@@ -416,42 +417,16 @@ async def _scrape_until_up(port: int, alive: Callable[[], None], timeout_s: floa
             await asyncio.sleep(0.2)
 
 
-def _count(mock: Any, name: str, direction: Any) -> int:
-    return len(mock.recorder.messages(name, direction))
+def _event_accounting(first: MetricsReading, last: MetricsReading) -> dict[str, int]:
+    """The event queue's books over the window: received = handed on + dropped + queue growth
+    + the events held back for the next frame (``unaccounted``)."""
+    def delta(name: str) -> int:
+        return last.counter(name) - first.counter(name)
 
-
-def rotation_between(q0: tuple[float, float, float, float], q1: tuple[float, float, float, float]) -> float:
-    """The angle (rad) of the rotation that takes attitude ``q0`` to ``q1`` (unit quaternions, wxyz).
-    Unlike a difference of Euler angles it has no singularity: near nadir a small turn can swing
-    the Euler yaw by up to 180 degrees."""
-    n0, n1 = math.sqrt(sum(v * v for v in q0)), math.sqrt(sum(v * v for v in q1))
-    if n0 == 0 or n1 == 0:
-        return 0.0
-    dot = abs(sum(a * b for a, b in zip(q0, q1, strict=True))) / (n0 * n1)
-    return 2.0 * math.acos(min(1.0, dot))
-
-
-def _gimbal_rate_deg_s(mock: Any, w0: float, w1: float) -> float | None:
-    """Angle the mock gimbal turned through over the window (the rotation between successive
-    attitude-status quaternions, summed), per second."""
-    from sim.mock_autopilot import Direction
-
-    msgs = mock.recorder.messages("GIMBAL_DEVICE_ATTITUDE_STATUS", Direction.TX,
-                                  since_us=round(w0 * 1e6), until_us=round(w1 * 1e6))
-    if len(msgs) < 2:
-        return None
-    quats: list[tuple[float, float, float, float]] = [
-        (float(m.msg.q[0]), float(m.msg.q[1]), float(m.msg.q[2]), float(m.msg.q[3])) for m in msgs]
-    turned = sum(rotation_between(a, b) for a, b in itertools.pairwise(quats))
-    span_s = (int(msgs[-1].t_us) - int(msgs[0].t_us)) / 1e6
-    return math.degrees(turned) / span_s if span_s > 0 else None
-
-
-def _setpoints(mock: Any) -> int:
-    from sim.mock_autopilot import Direction
-
-    return sum(_count(mock, n, Direction.RX) for n in
-               ("GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_MANAGER_SET_ATTITUDE"))
+    q0, q1 = first.queue_depths().get("events", 0), last.queue_depths().get("events", 0)
+    received, dropped = delta("events_received"), delta("events_dropped")
+    return {"events_received": received, "events_dropped": dropped, "events_queued_end": q1,
+            "events_unaccounted": received - delta("events") - dropped - (q1 - q0)}
 
 
 def _progress_line(cur: MetricsReading, prev: MetricsReading, first: MetricsReading, dt: float,

@@ -62,6 +62,9 @@ class ServiceBenchConfig:
     """Run the service under cProfile and write its stats here (main thread: the event loop)."""
     record: Path | None = None
     """Record the flight there (``flightsvc run --record``): the recorder's cost is measured too."""
+    tracker_period_ms: float | None = None
+    """Fault injection: every tracker update takes at least this long (``run
+    --fault-tracker-period-ms``; 200 = a 5 fps tracker)."""
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -76,6 +79,9 @@ class ServiceBenchConfig:
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
         if self.width < 16 or self.height < 16:
             raise ValueError(f"image size must be at least 16x16, got {self.width}x{self.height}")
+        if self.tracker_period_ms is not None and not (math.isfinite(self.tracker_period_ms)
+                                                       and self.tracker_period_ms > 0):
+            raise ValueError(f"tracker_period_ms must be finite and > 0, got {self.tracker_period_ms}")
         if self.status_hz is not None and not 0 < self.status_hz <= 100:
             raise ValueError(f"status_hz must be in (0, 100], got {self.status_hz}")
         if not (self.settle_s >= 0 and self.command_scene_s >= 0):
@@ -175,7 +181,9 @@ class ServiceBenchReport:
             f"service bench: {c.width}x{c.height} @ {c.fps:g} fps, events {'on' if c.events else 'off'}, "
             f"tracker {c.tracker}, {c.flavour}, {self.window_s:.1f} s window, "
             f"{c.command_hz:g} Hz COMMAND_LONG"
-            + "".join(f", {k}={v}" for k, v in c.source_options),
+            + "".join(f", {k}={v}" for k, v in c.source_options)
+            + (f", tracker padded to {c.tracker_period_ms:g} ms (fault injection)"
+               if c.tracker_period_ms is not None else ""),
             f"  source: {source}",
             f"  load average {la0[0]:.2f} → {la1[0]:.2f} (1 min), {os.cpu_count()} CPUs",
             f"  track command: ACK result {self.track_ack_result} in "
@@ -206,6 +214,7 @@ class ServiceBenchReport:
                                    else f"{self.gimbal_rate_deg_s:.1f} deg/s on average")
             + (" (the replayed view does not follow it)" if c.source == "replay" else ""),
         ]
+        out += self._overload_lines()
         if self.status_received:
             line = (f"  tracking statuses: {self.status_active} of {self.status_received} ACTIVE "
                     f"({self.status_active / self.status_received:.0%})")
@@ -220,6 +229,23 @@ class ServiceBenchReport:
         out += [f"  service CPU {cpu} of one core ({parts}); peak RSS {rss}",
                 f"  bench process (mock autopilot + GCS) CPU {self.bench_cpu_percent:.0f} %"]
         return out
+
+    def _overload_lines(self) -> list[str]:
+        x = self.extra
+        lines = []
+        if "heartbeat_late_ms" in x:
+            late: dict[str, float] = x["heartbeat_late_ms"]
+            lines.append(f"  camera heartbeats at the GCS: {x['heartbeats']}, lateness over 1 s p99 "
+                         f"{late['p99']:.1f} ms, max {late['max']:.1f} ms")
+        if x.get("events_received"):
+            lines.append(
+                f"  event queue: {x['events_received'] / self.window_s / 1e6:.2f} M ev/s received, "
+                f"{self.events_per_s / 1e6:.2f} M ev/s to the tracker, "
+                f"{x['events_dropped'] / self.window_s / 1e6:.2f} M ev/s dropped; unaccounted "
+                f"{x['events_unaccounted']:,} (received - handed on - dropped - queue growth: the "
+                "events of the next frame held back), queue "
+                f"{x['events_queued_end']:,} events at the end")
+        return lines
 
     def to_json(self) -> dict[str, Any]:
         doc = dataclasses.asdict(self)

@@ -10,6 +10,10 @@ of every frame comes from ``gimbal(t_us)`` or the last :meth:`SyntheticSource.se
 closed loop: the mock autopilot's reported attitude); between two frames the event luminance is
 rendered along a linear blend of the two attitudes. ``None`` = the scene's own gimbal program.
 
+``event_flood_hz`` adds that many events per second, uniform over the sensor
+(:class:`~flightsvc.lab.event_flood.EventFlood`, for the overload bench); without ``events`` the
+event stream is the flood alone.
+
 The source ends after the scene's ``duration_s`` unless ``endless=True`` (a live ``flightsvc run``):
 then frames go on at the same rate, the scene's motion continuing past its duration.
 
@@ -39,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flightsvc.drivers import CameraModel, Driver, QueuedSource, Role, SourceStats
+from flightsvc.lab.event_flood import EventFlood
 from flightsvc.lab.synthetic import SyntheticCamera, SyntheticShot, gimbal_attitude_from_state
 from mav_bridge.geo import GimbalState
 from perception.events import EventPacket
@@ -98,14 +103,20 @@ class SyntheticSource(QueuedSource):
                  speed_m_s: float = 4.0, events: bool = False, realtime: bool = True,
                  gimbal: GimbalProvider | None = None, timeout_s: float = 5.0,
                  event_capacity: int = 2_000_000, endless: bool = False,
-                 start_monotonic_s: float | None = None, esim_substeps: int | None = None) -> None:
+                 start_monotonic_s: float | None = None, esim_substeps: int | None = None,
+                 event_flood_hz: float = 0.0) -> None:
         if spec is None:
             from flightsvc.lab.scenario import closed_loop_spec
 
             spec = closed_loop_spec(seed=seed, duration_s=duration_s, fps=fps, width=width,
                                     height=height, speed_m_s=speed_m_s)
-        super().__init__(with_events=events, timeout_s=timeout_s, event_capacity=event_capacity,
-                         sensor_size=(spec.width_px, spec.height_px) if events else None)
+        flooded = bool(event_flood_hz)
+        super().__init__(with_events=events or flooded, timeout_s=timeout_s,
+                         event_capacity=event_capacity,
+                         sensor_size=(spec.width_px, spec.height_px) if events or flooded else None)
+        self._simulate = events
+        self._flood = (EventFlood(event_flood_hz, spec.width_px, spec.height_px, seed=spec.seed)
+                       if flooded else None)
         if start_monotonic_s is not None and not math.isfinite(start_monotonic_s):
             raise ValueError(f"start_monotonic_s must be finite, got {start_monotonic_s}")
         if esim_substeps is not None and (isinstance(esim_substeps, bool)
@@ -163,7 +174,7 @@ class SyntheticSource(QueuedSource):
         camera = SyntheticCamera(self.spec)
         slot = self._slot()
         esim = None
-        if self._event_queue is not None:
+        if self._simulate:
             from sim.esim import EsimConfig, EventSimulator
 
             esim = EventSimulator(self.spec.width_px, self.spec.height_px,
@@ -192,12 +203,12 @@ class SyntheticSource(QueuedSource):
                 if delay > 0:
                     await asyncio.sleep(delay)
             att = self._attitude(t_us)
-            if esim is None or self._event_queue is None:
-                shot, _ = await asyncio.to_thread(self._capture, camera, t_us, att)
-            elif prev is None:  # the simulator starts from the first frame's luminance
+            if esim is not None and prev is None:  # the simulator starts from the first frame's luminance
                 shot, luminance = await asyncio.to_thread(self._capture, camera, t_us, att)
                 await asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, luminance)
-            else:  # frame and events in two threads at once (the scene is read-only)
+            elif self._event_queue is None or prev is None:
+                shot, _ = await asyncio.to_thread(self._capture, camera, t_us, att)
+            else:  # frame and events (simulated, flood) in two threads at once (the scene is read-only)
                 (shot, _), packet = await asyncio.gather(
                     asyncio.to_thread(self._capture, camera, t_us, att),
                     asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, None))
@@ -217,14 +228,19 @@ class SyntheticSource(QueuedSource):
         finally:
             self._cpu_frames_s += time.thread_time() - cpu0
 
-    def _events_until(self, esim: object, camera: SyntheticCamera,
+    def _events_until(self, esim: object | None, camera: SyntheticCamera,
                       prev: tuple[int, GimbalAttitude | None] | None, t_us: int,
                       att: GimbalAttitude | None,
                       luminance: npt.NDArray[np.float32] | None) -> EventPacket | None:
-        """Worker thread: :meth:`_simulate_events` with its CPU time counted."""
+        """Worker thread: :meth:`_simulate_events` (``esim`` given) with the flood's events merged
+        in (``event_flood_hz``), its CPU time counted."""
         cpu0 = time.thread_time()
         try:
-            return self._simulate_events(esim, camera, prev, t_us, att, luminance)
+            packet = (self._simulate_events(esim, camera, prev, t_us, att, luminance)
+                      if esim is not None else None)
+            if self._flood is not None and prev is not None:
+                packet = self._flood.add(packet, prev[0], t_us)
+            return packet
         finally:
             self._cpu_events_s += time.thread_time() - cpu0
 
@@ -287,6 +303,8 @@ DRIVER = Driver(
         "endless": "keep going past the scene's duration (true) or end there (false)",
         "start_monotonic_s": "realtime: time.monotonic() at which scene time 0 is due "
                              "(align the scene clock with another process); default: the start",
+        "event_flood_hz": "overload tests: this many extra events per second, uniform over the "
+                          "sensor (float; without events=true the stream is the flood alone)",
         "esim_substeps": "event simulator: most sub-steps (scene renders) per frame interval "
                          "(int; default ceil(120 / fps) in 2..16)",
         "spec": "a sim.SceneSpec (programmatic use)",

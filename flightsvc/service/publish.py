@@ -76,6 +76,8 @@ def collect_stats(st: ServiceStats, v: Vitals, *, now_ns: int | None = None) -> 
     st.set_counter("event_packets", src.event_packets_received)
     st.set_counter("event_packets_dropped", src.event_packets_dropped)
     st.set_counter("events_dropped", src.events_dropped)
+    st.set_counter("events_received", src.events_received)
+    st.set_queue_depth("events", src.events_queued)
     st.set_counter("frame_errors", v.frame_errors)
     st.set_counter("tracker_errors", v.tracker_errors)
     codec = v.codec.stats

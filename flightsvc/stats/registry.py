@@ -54,6 +54,8 @@ DEFAULT_COUNTERS: Final[Mapping[str, str]] = {
     "events": "Events handed to the tracker.",
     "event_packets_dropped": "Event packets dropped by the bounded event queue.",
     "events_dropped": "Events in the dropped event packets.",
+    "events_received": "Events the event source delivered (handed to the tracker, dropped or "
+                       "still queued).",
     "mavlink_decoded": "MAVLink messages decoded.",
     "mavlink_bad_crc": "MAVLink frames with a bad checksum, length or header.",
     "mavlink_garbage_bytes": "Bytes skipped while looking for a MAVLink frame.",

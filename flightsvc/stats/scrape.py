@@ -11,7 +11,15 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from flightsvc.stats.endpoint import MetricsEndpoint
 from flightsvc.stats.histogram import _LE_LABELS, HistogramSnapshot
-from flightsvc.stats.registry import _CPU, _INVALID, _LATENCY, _LINK_UP, _PREFIX, _TRACKER_STATE
+from flightsvc.stats.registry import (
+    _CPU,
+    _INVALID,
+    _LATENCY,
+    _LINK_UP,
+    _PREFIX,
+    _QUEUE_DEPTH,
+    _TRACKER_STATE,
+)
 from perception.types import TrackState
 
 __all__ = ["MetricsReading", "scrape_metrics"]
@@ -75,6 +83,10 @@ class MetricsReading:
 
     def cpu_seconds(self) -> dict[str, float]:
         return self._values(_CPU, "part")
+
+    def queue_depths(self) -> dict[str, int]:
+        """Items (events, for ``events``) in each queue the service reports."""
+        return {k: int(v) for k, v in self._values(_QUEUE_DEPTH, "queue").items()}
 
 
 _OPENER: Final = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # never via a proxy

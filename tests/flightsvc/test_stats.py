@@ -442,7 +442,7 @@ PINNED_FAMILIES: dict[str, tuple[str, dict[str, set[str]]]] = {
         "source_failures",
         "tracker_errors", "event_packets",
         "events",
-        "event_packets_dropped", "events_dropped", "mavlink_decoded", "mavlink_bad_crc",
+        "event_packets_dropped", "events_dropped", "events_received", "mavlink_decoded", "mavlink_bad_crc",
         "mavlink_garbage_bytes", "mavlink_unsigned_refused", "mavlink_reconnects",
         "mavlink_link_down_dropped", "mqtt_published", "mqtt_dropped",
         "mqtt_reconnects", "commands", "recorder_dropped", "video_encoded", "video_dropped",
@@ -469,9 +469,10 @@ def _populated_stats() -> ServiceStats:
 
 def test_metric_family_names_types_and_labels_are_pinned() -> None:
     fams = parse_exposition(_populated_stats().render_prometheus())
-    assert len(PINNED_FAMILIES) == 31  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
+    assert len(PINNED_FAMILIES) == 32  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
     # + video_encoded, video_dropped, video_errors (the served stream)
     # + mavlink_reconnects, mavlink_link_down_dropped, source_failures (s9: loss and return)
+    # + events_received (s11: the event queue's books under a flood)
     got = {name: (fam.type, {n: set(labels) for n, labels, _ in fam.samples}) for name, fam in fams.items()}
     assert got == PINNED_FAMILIES
     # no extra series from prometheus_client's own metric objects (``_created``, process or GC collectors)

@@ -75,6 +75,35 @@ def test_bench_service_smoke(tmp_path: Path) -> None:
     assert doc["stages"]["track"]["p50_ms"] == report.stages["track"].p50_ms
 
 
+@pytest.mark.slow
+def test_bench_service_overload_smoke() -> None:
+    """An event flood into a small queue and a tracker padded to 150 ms: frames and events are
+    dropped and counted, the books balance within what is in flight, heartbeats are reported."""
+    import asyncio
+
+    from flightsvc.lab.bench_service import ServiceBenchConfig, run_service_bench
+
+    capacity = 20_000
+    cfg = ServiceBenchConfig(seconds=3.0, width=160, height=120, fps=20.0, tracker="csrt",
+                             events=False, lead_s=3.0, command_scene_s=1.0, settle_s=0.5,
+                             progress_s=1.0, tracker_period_ms=150.0,
+                             source_options=(("event_flood_hz", "1e6"), ("event_capacity", str(capacity))))
+    report = asyncio.run(run_service_bench(cfg))
+    assert report.track_ack_result == 0
+    assert "--fault-tracker-period-ms" in report.command
+    x = report.extra
+    assert report.frames_dropped > 0 and report.processed_fps < 8.0  # 150 ms a frame at most ~6.7
+    assert x["events_received"] > 2e6 and x["events_dropped"] > 0  # ~1 M ev/s over 3 s
+    assert 0 < report.events < x["events_received"]
+    assert abs(x["events_unaccounted"]) <= capacity + 1e6 / 20  # in flight: a queue and a frame
+    assert x["heartbeats"] >= 2 and x["heartbeat_late_ms"]["max"] >= 0
+    text = "\n".join(report.lines())
+    assert "event queue:" in text and "camera heartbeats at the GCS" in text
+    assert "tracker padded to 150 ms" in text
+    with pytest.raises(ValueError, match="tracker_period_ms"):
+        ServiceBenchConfig(tracker_period_ms=0.0)
+
+
 def test_bench_service_config_sources() -> None:
     from flightsvc.lab.bench_service import ServiceBenchConfig
 
@@ -142,7 +171,7 @@ def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, f
 
 
 def test_gimbal_turn_is_measured_without_the_euler_singularity() -> None:
-    from flightsvc.lab.bench_service import rotation_between
+    from flightsvc.lab._bench_gcs import rotation_between
 
     # a 10-degree pitch change is 10 degrees
     assert math.degrees(rotation_between(_quat(0, -0.5, 0.3), _quat(0, -0.5 + math.radians(10), 0.3))) \

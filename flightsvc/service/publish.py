@@ -8,7 +8,10 @@ health snapshot and scrape); :func:`health` is the health message (schema in doc
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
+import threading
 import time
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
@@ -104,6 +107,9 @@ def collect_stats(st: ServiceStats, v: Vitals, *, now_ns: int | None = None) -> 
         hb = v.autopilot_hb_ns
         st.set_link("mavlink", hb is not None and now - hb <= HEARTBEAT_FRESH_S * 1e9)
     st.set_tracker_state(v.tracker_state)
+    st.set_runtime_objects("python_threads", threading.active_count())
+    with contextlib.suppress(RuntimeError):  # collected off the loop (a test): no task count
+        st.set_runtime_objects("asyncio_tasks", len(asyncio.all_tasks()))
     st.set_cpu_seconds("process", time.process_time())
     st.set_cpu_seconds("perception", v.perception_cpu_s)
     if v.video is not None:

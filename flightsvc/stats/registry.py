@@ -79,6 +79,7 @@ _INVALID: Final = f"{_PREFIX}stage_latency_invalid_total"
 _LINK_UP: Final = f"{_PREFIX}link_up"
 _TRACKER_STATE: Final = f"{_PREFIX}tracker_state"
 _QUEUE_DEPTH: Final = f"{_PREFIX}queue_depth"
+_RUNTIME: Final = f"{_PREFIX}runtime_objects"
 _CPU: Final = f"{_PREFIX}cpu_seconds_total"
 
 
@@ -104,6 +105,7 @@ class ServiceStats:
         self._counters = dict.fromkeys(counters, 0)
         self._links: dict[str, bool] = {}
         self._queues: dict[str, int] = {}
+        self._runtime: dict[str, int] = {}
         self._tracker_state = TrackState.IDLE
         self._cpu_s: dict[str, float] = {}
         self._collectors: list[Callable[[], None]] = []
@@ -159,6 +161,11 @@ class ServiceStats:
     def set_queue_depth(self, name: str, depth: int) -> None:
         with self._lock:
             self._queues[name] = int(depth)
+
+    def set_runtime_objects(self, kind: str, count: int) -> None:
+        """Live objects of the process that a leak would grow, e.g. ``("asyncio_tasks", 14)``."""
+        with self._lock:
+            self._runtime[kind] = int(count)
 
     def set_tracker_state(self, state: TrackState) -> None:
         with self._lock:
@@ -229,6 +236,7 @@ class ServiceStats:
             counters = dict(self._counters)
             links = dict(self._links)
             queues = dict(self._queues)
+            runtime = dict(self._runtime)
             state = self._tracker_state
             cpu = dict(self._cpu_s)
         latency = HistogramMetricFamily(_LATENCY, "Latency of each service stage in seconds.",
@@ -249,6 +257,9 @@ class ServiceStats:
                           {s.value: float(s is state) for s in TrackState}))
         if queues:
             out.append(_gauge(_QUEUE_DEPTH, "Items waiting in each bounded queue.", "queue", queues))
+        if runtime:
+            out.append(_gauge(_RUNTIME, "Live asyncio tasks and Python threads of the service (a leak "
+                              "shows as growth).", "kind", runtime))
         if cpu:
             family = CounterMetricFamily(_CPU, "CPU time used by each part of the service, seconds.",
                                          labels=["part"])

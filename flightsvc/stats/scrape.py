@@ -18,6 +18,7 @@ from flightsvc.stats.registry import (
     _LINK_UP,
     _PREFIX,
     _QUEUE_DEPTH,
+    _RUNTIME,
     _TRACKER_STATE,
 )
 from perception.types import TrackState
@@ -83,6 +84,10 @@ class MetricsReading:
 
     def cpu_seconds(self) -> dict[str, float]:
         return self._values(_CPU, "part")
+
+    def runtime_objects(self) -> dict[str, int]:
+        """``asyncio_tasks``, ``python_threads``: what the service reports alive."""
+        return {k: int(v) for k, v in self._values(_RUNTIME, "kind").items()}
 
     def queue_depths(self) -> dict[str, int]:
         """Items (events, for ``events``) in each queue the service reports."""

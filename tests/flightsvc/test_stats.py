@@ -450,6 +450,7 @@ PINNED_FAMILIES: dict[str, tuple[str, dict[str, set[str]]]] = {
     "flightsvc_link_up": ("gauge", {"flightsvc_link_up": {"link"}}),
     "flightsvc_tracker_state": ("gauge", {"flightsvc_tracker_state": {"state"}}),
     "flightsvc_queue_depth": ("gauge", {"flightsvc_queue_depth": {"queue"}}),
+    "flightsvc_runtime_objects": ("gauge", {"flightsvc_runtime_objects": {"kind"}}),
     "flightsvc_cpu_seconds_total": ("counter", {"flightsvc_cpu_seconds_total": {"part"}}),
 }
 
@@ -462,6 +463,7 @@ def _populated_stats() -> ServiceStats:
         stats.inc(name)
     stats.set_link("mavlink", True)
     stats.set_queue_depth("recorder", 1)
+    stats.set_runtime_objects("asyncio_tasks", 9)
     stats.set_tracker_state(TrackState.TRACKING)
     stats.set_cpu_seconds("process", 1.25)
     return stats
@@ -469,10 +471,10 @@ def _populated_stats() -> ServiceStats:
 
 def test_metric_family_names_types_and_labels_are_pinned() -> None:
     fams = parse_exposition(_populated_stats().render_prometheus())
-    assert len(PINNED_FAMILIES) == 32  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
+    assert len(PINNED_FAMILIES) == 33  # the 23 of session 6 + tracker_errors, frames_out_of_order (s7)
     # + video_encoded, video_dropped, video_errors (the served stream)
     # + mavlink_reconnects, mavlink_link_down_dropped, source_failures (s9: loss and return)
-    # + events_received (s11: the event queue's books under a flood)
+    # + events_received (s11: the event queue's books under a flood), runtime_objects (s11: soak)
     got = {name: (fam.type, {n: set(labels) for n, labels, _ in fam.samples}) for name, fam in fams.items()}
     assert got == PINNED_FAMILIES
     # no extra series from prometheus_client's own metric objects (``_created``, process or GC collectors)
@@ -482,7 +484,8 @@ def test_metric_family_names_types_and_labels_are_pinned() -> None:
 def test_families_that_only_appear_once_set() -> None:
     fams = parse_exposition(ServiceStats().render_prometheus())
     assert set(PINNED_FAMILIES) - set(fams) == {"flightsvc_link_up", "flightsvc_queue_depth",
-                                                "flightsvc_cpu_seconds_total"}
+                                                "flightsvc_cpu_seconds_total",
+                                                "flightsvc_runtime_objects"}
 
 
 def test_each_service_has_its_own_registry_and_the_global_one_stays_empty() -> None:

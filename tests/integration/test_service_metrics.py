@@ -90,7 +90,7 @@ def test_metrics_endpoint_histograms_and_counters_during_a_tracked_flight() -> N
     assert track.count >= 15 and track.sum_ms > 0
     ack = after.histogram("ack")
     assert ack.count >= before.histogram("ack").count + 2  # TRACK_RECTANGLE, SET_MESSAGE_INTERVAL
-    unused = {"voxelise", "mqtt", "record", "record_write"}  # CSRT, no broker, no recording here
+    unused = {"voxelise", "enhance", "mqtt", "record", "record_write"}  # CSRT, no broker, no recording
     for stage in DEFAULT_STAGES:
         h = after.histogram(stage)
         assert h.count == sum(h.bucket_counts) and h.invalid == 0, stage
@@ -106,6 +106,14 @@ def test_metrics_endpoint_histograms_and_counters_during_a_tracked_flight() -> N
     assert after.histogram("events").count == frames
     assert after.counter("event_packets") >= frames - 1  # the first frame carries no packet
     assert after.counter("events") > 0
+    # the event queue's books: every event received was handed on, dropped or is still queued
+    # (or held back for the next frame, those at or after the last frame's time)
+    held = (after.counter("events_received") - after.counter("events") - after.counter("events_dropped")
+            - after.queue_depths()["events"])
+    assert held >= 0 and after.counter("events_dropped") == 0
+    runtime = after.runtime_objects()
+    assert set(runtime) == {"asyncio_tasks", "python_threads"}
+    assert runtime["asyncio_tasks"] >= 3 and runtime["python_threads"] >= 1  # the loop's, the worker
     assert after.histogram("track").count <= frames
     assert after.counter("commands") == 1
     assert after.counter("frame_errors") == 0

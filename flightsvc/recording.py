@@ -19,7 +19,8 @@
                        (nan: none) from the vehicle/gimbal telemetry up to ``state_us`` (frames'
                        clock; what the service had received when it took the frame)
     telemetry.tlog     every MAVLink frame: 8-byte big-endian µs + the frame, one write() each
-    groundtruth.txt    at close, only when truth boxes were given (synthetic flights)
+    groundtruth.txt    one row per frame from the first frame with a truth box (synthetic
+                       flights; the frames before it as NaN rows), none for a camera flight
 
 Text and tlog files are opened unbuffered in append mode, so what ``write_*`` returned is in the
 kernel and survives ``kill -9`` of the process; the event file survives up to its last flush.
@@ -173,8 +174,9 @@ class Recorder:
         self.n_tracks = 0
         self.n_mavlink = 0
         self._last_t: int | None = None
-        self._truth: list[BoxPx | None] = []
-        self._any_truth = False
+        self._frames_without_truth = 0
+        """Frames before the first one with a ground-truth box (``groundtruth.txt`` is created
+        with that box, these as NaN rows before it: a camera flight writes none)."""
         self._pending: list[EventPacket] = []
         self._events: DsecH5Writer | None = None
         self._window: tuple[int, int] | None = None
@@ -207,9 +209,6 @@ class Recorder:
             self.flush()
             if self._events is not None:
                 self._events.close()
-            if self._any_truth:
-                _atomic_write(self.path / "groundtruth.txt",
-                              "".join(_box_text(b) + "\n" for b in self._truth))
             self._write_meta(complete=True)
         finally:
             for f in self._files.values():
@@ -270,10 +269,20 @@ class Recorder:
         self._files["ts"].write(f"{int(frame.t_us)}\n".encode())
         self.n_frames += 1
         self._last_t = frame.t_us
-        self._truth.append(truth)
-        self._any_truth = self._any_truth or truth is not None
+        self._write_truth(truth)
         self._maybe_flush()
         return index
+
+    def _write_truth(self, truth: BoxPx | None) -> None:
+        """Append the frame's ground-truth row (nothing kept in memory, nothing lost on a crash)."""
+        out = self._files.get("truth")
+        if out is None:
+            if truth is None:
+                self._frames_without_truth += 1
+                return
+            out = self._files["truth"] = _AppendFile(self.path / "groundtruth.txt")
+            out.write(((_NAN_ROW + "\n") * self._frames_without_truth).encode())
+        out.write((_box_text(truth) + "\n").encode())
 
     def write_events(self, packet: EventPacket) -> None:
         """Queue a packet (sorted, not earlier than the previous one); flushed on the interval."""

@@ -113,6 +113,26 @@ def _cmd_bench_enhance(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_soak(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flightsvc.lab.soak import SoakConfig, SoakError, run_soak
+
+    w, h = args.size
+    try:
+        cfg = SoakConfig(out=Path(args.out), minutes=args.minutes, width=w, height=h, fps=args.fps,
+                         events=args.events, tracker=args.tracker, flavour=args.flavour,
+                         sample_s=args.sample_s, retarget_s=args.retarget_s, warmup_s=args.warmup_s,
+                         mqtt=args.mqtt, record=args.record)
+    except ValueError as exc:
+        raise SoakError(str(exc)) from None
+    report = asyncio.run(run_soak(cfg, None if args.quiet else (lambda line: print(line, flush=True))))
+    print("\n".join(report.lines()))
+    js, png = report.write(cfg.out)
+    print(f"report → {js}, plot → {png}")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Adds the ``bench`` command group to the top-level subparsers."""
     bench = sub.add_parser("bench", help="throughput and latency benchmarks (medians)")
@@ -173,6 +193,25 @@ def add_parser(sub: Any) -> None:
     b_svc.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b_svc.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_svc.set_defaults(func=_cmd_bench_service)
+    b_soak = bench_sub.add_parser(
+        "soak", help="a long flight (`flightsvc run` with recording and MQTT to a Mosquitto it starts) "
+                     "watched for leaks: RSS, threads, descriptors and tasks against time, plotted")
+    b_soak.add_argument("--out", required=True, metavar="DIR", help="a new directory for the report")
+    b_soak.add_argument("--minutes", type=positive_float, default=60.0, help="flight length (default 60)")
+    b_soak.add_argument("--size", type=size_wh, default=(320, 240), metavar="WxH")
+    b_soak.add_argument("--fps", type=positive_float, default=15.0)
+    b_soak.add_argument("--events", action="store_true", help="simulate events too (large recording)")
+    b_soak.add_argument("--tracker", default="fusion", type=tracker_spec, metavar="TRACKER")
+    b_soak.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot")
+    b_soak.add_argument("--sample-s", dest="sample_s", type=positive_float, default=10.0)
+    b_soak.add_argument("--retarget-s", dest="retarget_s", type=positive_float, default=60.0,
+                        help="the operator draws the target again this often (default 60 s)")
+    b_soak.add_argument("--warmup-s", dest="warmup_s", type=float,
+                        help="excluded from the growth figures (default a tenth, at least 60 s)")
+    b_soak.add_argument("--no-mqtt", dest="mqtt", action="store_false", help="no broker, no MQTT")
+    b_soak.add_argument("--no-record", dest="record", action="store_false", help="no recording")
+    b_soak.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    b_soak.set_defaults(func=_cmd_bench_soak)
     b_vid = bench_sub.add_parser(
         "video", help="what [video] serve costs: frame→status p50/p99 and the encoder thread's CPU, "
                       "video off and on back to back, the service in-process on a paced camera")

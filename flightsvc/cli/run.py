@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from flightsvc.cli._args import key_value, positive_float, size_wh, tracker_spec
-from flightsvc.service.config import DEFAULT_TRACKER
+from flightsvc.service.config import DEFAULT_TRACKER, LIVE_HISTORY_FRAMES
 from flightsvc.trackers import parse_tracker_spec
 
 if TYPE_CHECKING:
@@ -73,7 +73,8 @@ def _live_source(cfg: Config) -> FrameSource:
     name = cfg.source.driver
     documented = get_driver(name).options
     options = dict(cfg.source.options)
-    for key, value in (("realtime", True), ("endless", True)):
+    # a live run: paced, endless, and nothing kept per frame that nobody in the process reads
+    for key, value in (("realtime", True), ("endless", True), ("truths_kept", 64)):
         if key in documented:
             options.setdefault(key, value)
     source = load_driver(name, **options)
@@ -95,7 +96,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = run_config(args)
     setup_logging(*log_settings(cfg, verbose=args.verbose, json=args.log_json))
     comp = dataclasses.replace(component_config(cfg), follow_target_sysid=args.follow_target_sysid,
-                               landing_target=args.landing_target)
+                               landing_target=args.landing_target, history_frames=LIVE_HISTORY_FRAMES)
     mqtt_cfg = mqtt_config(cfg)
     metrics = metrics_endpoint(cfg)
     source = _live_source(cfg)

@@ -104,7 +104,7 @@ class SyntheticSource(QueuedSource):
                  gimbal: GimbalProvider | None = None, timeout_s: float = 5.0,
                  event_capacity: int = 2_000_000, endless: bool = False,
                  start_monotonic_s: float | None = None, esim_substeps: int | None = None,
-                 event_flood_hz: float = 0.0) -> None:
+                 event_flood_hz: float = 0.0, truths_kept: int = _TRUTHS_KEPT) -> None:
         if spec is None:
             from flightsvc.lab.scenario import closed_loop_spec
 
@@ -122,6 +122,9 @@ class SyntheticSource(QueuedSource):
         if esim_substeps is not None and (isinstance(esim_substeps, bool)
                                           or not isinstance(esim_substeps, int) or esim_substeps < 1):
             raise ValueError(f"esim_substeps must be an integer >= 1, got {esim_substeps!r}")
+        if isinstance(truths_kept, bool) or not isinstance(truths_kept, int) or truths_kept < 1:
+            raise ValueError(f"truths_kept must be an integer >= 1, got {truths_kept!r}")
+        self.truths_kept = truths_kept
         self.esim_substeps = (esim_substeps if esim_substeps is not None
                               else default_esim_substeps(spec.fps))
         self.spec = spec
@@ -155,7 +158,8 @@ class SyntheticSource(QueuedSource):
                            spec.fps, spec.modality)
 
     def truth(self, t_us: int) -> FrameTruth | None:
-        """The scene's truth of the frame at ``t_us`` (the last 36,000 frames; ``None``: unknown)."""
+        """The scene's truth of the frame at ``t_us`` (the last ``truths_kept`` frames; ``None``:
+        unknown)."""
         return self._truths.get(t_us)
 
     def annotation(self, t_us: int) -> BoxPx | None:
@@ -286,7 +290,7 @@ class SyntheticSource(QueuedSource):
             self._shots.popitem(last=False)
         self._truths[t_us] = FrameTruth(shot.truth.box, shot.truth.centre_px, shot.target_offset_ned_m,
                                         (shot.gimbal.pitch_rad, shot.gimbal.yaw_rad))
-        while len(self._truths) > _TRUTHS_KEPT:
+        while len(self._truths) > self.truths_kept:
             self._truths.popitem(last=False)
 
 
@@ -303,6 +307,7 @@ DRIVER = Driver(
         "endless": "keep going past the scene's duration (true) or end there (false)",
         "start_monotonic_s": "realtime: time.monotonic() at which scene time 0 is due "
                              "(align the scene clock with another process); default: the start",
+        "truths_kept": "frame truths kept for the lab (int; default 36000; a live run keeps 64)",
         "event_flood_hz": "overload tests: this many extra events per second, uniform over the "
                           "sensor (float; without events=true the stream is the flood alone)",
         "esim_substeps": "event simulator: most sub-steps (scene renders) per frame interval "

@@ -7,10 +7,14 @@ from dataclasses import dataclass, field
 from flightsvc.video import VideoConfig
 from mav_bridge import GimbalConfig, GimbalFlavour
 
-__all__ = ["DEFAULT_TRACKER", "ComponentConfig"]
+__all__ = ["DEFAULT_TRACKER", "LIVE_HISTORY_FRAMES", "ComponentConfig"]
 
 DEFAULT_TRACKER = "fusion"
 """The tracker of ``run``, ``replay``, ``eval`` and the config file when none is named."""
+
+LIVE_HISTORY_FRAMES = 900
+"""Frame records a live ``flightsvc run`` keeps (the health message reads the last 40): a flight
+of hours must not hold a record of every frame."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +47,9 @@ class ComponentConfig:
     gimbal_control: bool = True
     """Take and steer the gimbal while tracking (a replay turns it off: its video is recorded)."""
     history_frames: int = 36_000
-    """:attr:`FlightService.records` keeps the last this many frames (30 min at 20 fps)."""
+    """:attr:`FlightService.records` keeps the last this many frames (30 min at 20 fps: the lab's
+    runs and replays join them with the truth); a live ``flightsvc run`` keeps
+    :data:`LIVE_HISTORY_FRAMES`."""
     health_interval_s: float = 1.0
     video: VideoConfig = field(default_factory=VideoConfig)
     """The video stream advertised to the ground station (and, ``serve``, sent to it): ``[video]``."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import itertools
 import logging
 import math
 import time
@@ -225,7 +226,8 @@ class FlightService(Lifecycle):
     def health(self) -> dict[str, object]:
         """The health message (:func:`flightsvc.service.publish.health`)."""
         history = self._outputs.history
-        return health(self.stats, self._vitals(), list(history)[-40:], len(history))
+        latest = list(itertools.islice(reversed(history), 40))[::-1]  # not a copy of all of it
+        return health(self.stats, self._vitals(), latest, len(history))
 
     # ------------------------------------------------------------------ running
 

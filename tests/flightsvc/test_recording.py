@@ -67,6 +67,26 @@ def test_round_trip(tmp_path: Path) -> None:
         Recorder(d, width=32, height=24, modality="rgb", fps=20.0).open()
 
 
+def test_ground_truth_is_written_as_it_comes_and_only_when_there_is_some(tmp_path: Path) -> None:
+    truths = [None, None, BoxPx(1.0, 2.0, 3.0, 4.0), None, BoxPx(2.0, 2.0, 3.0, 4.0)]
+    d = tmp_path / "sim"
+    with Recorder(d, width=32, height=24, modality="rgb", fps=20.0) as rec:
+        for i, truth in enumerate(truths):
+            rec.write_frame(_frame(i), truth=truth)
+            if i == 1:
+                assert not (d / "groundtruth.txt").exists()  # nothing but NaN yet: no file
+        # readable before the close (a crash now keeps every row): one row per frame so far
+        lines = (d / "groundtruth.txt").read_text().splitlines()
+        assert len(lines) == 5 and lines[0] == lines[1] == lines[3] == "nan,nan,nan,nan"
+    gt = open_sequence(d).groundtruth
+    assert np.isnan(gt[[0, 1, 3]]).all() and gt[4].tolist() == [2.0, 2.0, 3.0, 4.0]
+    cam = tmp_path / "camera"
+    with Recorder(cam, width=32, height=24, modality="rgb", fps=20.0) as rec:
+        for i in range(3):
+            rec.write_frame(_frame(i))
+    assert not (cam / "groundtruth.txt").exists()
+
+
 def test_bad_input_is_rejected(tmp_path: Path) -> None:
     with Recorder(tmp_path / "r", width=32, height=24, modality="gray", fps=20.0) as rec:
         with pytest.raises(ValueError, match="takes HxW frames"):

@@ -183,3 +183,31 @@ def test_gimbal_turn_is_measured_without_the_euler_singularity() -> None:
     assert math.degrees(rotation_between(_quat(0, p, 0), _quat(math.pi, p, math.pi))) \
         == pytest.approx(0.2, rel=1e-6)
     assert rotation_between(_quat(0.1, 0.2, 0.3), _quat(0.1, 0.2, 0.3)) == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.slow
+def test_soak_samples_the_service_and_reads_its_recording_back(tmp_path: Path) -> None:
+    """A 20 s soak (the hour-long one is `flightsvc bench soak`): samples from /proc and the
+    metrics, MQTT messages come back from a real broker, the recording opens, the plot is drawn."""
+    import asyncio
+
+    from flightsvc.lab.soak import SoakConfig, SoakError, run_soak
+    from tests.mosquitto import find_mosquitto
+
+    find_mosquitto()  # skips without the broker
+    cfg = SoakConfig(out=tmp_path / "soak", minutes=20 / 60, width=160, height=120, fps=10.0,
+                     tracker="csrt", sample_s=2.0, retarget_s=8.0, warmup_s=4.0)
+    report = asyncio.run(run_soak(cfg))
+    assert report.exit_code == 0 and report.recording_error is None
+    assert len(report.samples) >= 6 and report.retargets >= 2 and report.retargets_accepted >= 1
+    last = report.samples[-1]
+    assert last.frames > 50 and last.rss_mb > 50 and last.fds > 3 and last.tasks >= 3
+    assert last.mqtt_received > 0 and last.mqtt_published >= last.mqtt_received - 5
+    assert report.recorded_frames is not None and report.recorded_frames >= last.frames
+    assert report.rss_growth_pct is not None and set(report.ranges()) == {
+        "threads", "fds", "tasks", "python_threads"}
+    js, png = report.write(cfg.out)
+    assert json.loads(js.read_text())["samples"][0]["t_s"] >= 0 and png.stat().st_size > 10_000
+    assert any("RSS" in line for line in report.lines())
+    with pytest.raises(SoakError, match="exists"):
+        asyncio.run(run_soak(cfg))

@@ -17,7 +17,7 @@ reader tasks and closes the socket.
 Link loss: the link must open at the start (a wrong URL or an absent device is an error then).
 Once up, a ``tcpout`` connection that the peer closes or resets is reconnected, and a serial
 device that fails (unplugged: ``EIO``) is reopened by its path (a udev ``/dev/serial/by-id``
-name survives re-plugging), with exponential back-off (0.1 s doubling to 5 s; counted in
+name survives re-plugging), with exponential back-off (0.1 s doubling to 0.25 s; counted in
 ``stats.reconnects``). While a link is down, :meth:`MavlinkTransport.send` drops and counts
 (``tx_dropped_link_down``). ``tcpin`` keeps listening and takes the next client; UDP has no
 connection to lose (``udpin`` answers whoever spoke last).
@@ -63,8 +63,11 @@ class TransportStats:
 
 
 RECONNECT_FIRST_S = 0.1
-RECONNECT_MAX_S = 5.0
-"""Back-off between reconnection attempts: the first wait, doubled up to this."""
+RECONNECT_MAX_S = 0.25
+"""Back-off between reconnection attempts: the first wait, doubled up to this. Short: the autopilot
+link is local (a serial port, mavlink-router on the same computer), a refused connect or a missing
+device costs microseconds, and tracking status must reach the ground station again within a
+second of the link's return (with 5 s, a link back after 4 s waited 2.3 s more)."""
 
 
 class _Udp(asyncio.DatagramProtocol):

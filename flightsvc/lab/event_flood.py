@@ -11,6 +11,7 @@ second would measure the random generator, not the service.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -20,10 +21,14 @@ from perception.events import EVENT_DTYPE, EventPacket
 
 EventArray = npt.NDArray[np.void]
 
-__all__ = ["EventFlood", "merge_by_time"]
+__all__ = ["FLOOD_PACKET_EVENTS", "EventFlood", "merge_by_time"]
 
 _POOL = 1 << 21
 """Pooled (x, y, p) triples: 2 M, 26 MB."""
+
+FLOOD_PACKET_EVENTS = 250_000
+"""Most events in one flooded packet (:meth:`EventFlood.windows`): a camera driver delivers small
+packets, and the service's queue bound (in events) can only drop whole packets."""
 
 
 def merge_by_time(a: EventArray, b: EventArray) -> EventArray:
@@ -62,6 +67,15 @@ class EventFlood:
         self._next = 0
         self._owed = 0.0
         self.generated = 0
+
+    def windows(self, t0_us: int, t1_us: int,
+                max_events: int = FLOOD_PACKET_EVENTS) -> list[tuple[int, int]]:
+        """``[t0_us, t1_us)`` cut evenly into windows of at most about ``max_events`` flood events
+        each (one window at least, however short)."""
+        n = self.rate_hz * max(0, t1_us - t0_us) / 1e6
+        k = max(1, min(math.ceil(n / max_events), max(1, t1_us - t0_us)))
+        edges = [t0_us + (t1_us - t0_us) * i // k for i in range(k + 1)]
+        return list(itertools.pairwise(edges))
 
     def events(self, t0_us: int, t1_us: int) -> EventArray:
         """The flood's events of ``[t0_us, t1_us)``, sorted, evenly spaced (the fraction of an

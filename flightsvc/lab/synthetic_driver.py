@@ -46,7 +46,7 @@ from flightsvc.drivers import CameraModel, Driver, QueuedSource, Role, SourceSta
 from flightsvc.lab.event_flood import EventFlood
 from flightsvc.lab.synthetic import SyntheticCamera, SyntheticShot, gimbal_attitude_from_state
 from mav_bridge.geo import GimbalState
-from perception.events import EventPacket
+from perception.events import EventPacket, slice_by_time
 from perception.types import BoxPx, Frame
 from pinhole import Intrinsics
 from sim import GimbalAttitude, SceneSpec, spec_rng
@@ -210,14 +210,16 @@ class SyntheticSource(QueuedSource):
             if esim is not None and prev is None:  # the simulator starts from the first frame's luminance
                 shot, luminance = await asyncio.to_thread(self._capture, camera, t_us, att)
                 await asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, luminance)
-            elif self._event_queue is None or prev is None:
+            elif esim is None:  # frames only, or the flood alone
                 shot, _ = await asyncio.to_thread(self._capture, camera, t_us, att)
-            else:  # frame and events (simulated, flood) in two threads at once (the scene is read-only)
+                if prev is not None and self._flood is not None:
+                    await self._queue_events(None, prev[0], t_us)
+            else:  # frame and events in two threads at once (the scene is read-only)
+                assert prev is not None  # a simulator's first frame is the first branch
                 (shot, _), packet = await asyncio.gather(
                     asyncio.to_thread(self._capture, camera, t_us, att),
                     asyncio.to_thread(self._events_until, esim, camera, prev, t_us, att, None))
-                if packet is not None:  # events of [t_{k-1}, t_k) queued before frame k
-                    self._event_queue.put_nowait(packet)
+                await self._queue_events(packet, prev[0], t_us)
             self._remember(shot)
             prev = (t_us, att)
             await slot.put(shot.frame, wait=not self.realtime)
@@ -232,19 +234,39 @@ class SyntheticSource(QueuedSource):
         finally:
             self._cpu_frames_s += time.thread_time() - cpu0
 
-    def _events_until(self, esim: object | None, camera: SyntheticCamera,
+    async def _queue_events(self, packet: EventPacket | None, t0_us: int, t1_us: int) -> None:
+        """Queue the events of ``[t0_us, t1_us)`` before the frame at ``t1_us``: the simulated
+        ``packet``, or with a flood its events merged in, in packets of at most
+        :data:`~flightsvc.lab.event_flood.FLOOD_PACKET_EVENTS` made one at a time in a worker
+        thread, as a camera driver delivers them (a window seconds long when rendering fell behind
+        is never one packet of tens of millions of events)."""
+        queue = self._event_queue
+        assert queue is not None
+        if self._flood is None:
+            if packet is not None:
+                queue.put_nowait(packet)
+            return
+        for a, b in self._flood.windows(t0_us, t1_us):
+            part = slice_by_time(packet, a, b) if packet is not None else None
+            queue.put_nowait(await asyncio.to_thread(self._flooded, part, a, b))
+
+    def _flooded(self, packet: EventPacket | None, t0_us: int, t1_us: int) -> EventPacket:
+        """Worker thread: the flood's events of the window merged into ``packet`` (CPU counted)."""
+        assert self._flood is not None
+        cpu0 = time.thread_time()
+        try:
+            return self._flood.add(packet, t0_us, t1_us)
+        finally:
+            self._cpu_events_s += time.thread_time() - cpu0
+
+    def _events_until(self, esim: object, camera: SyntheticCamera,
                       prev: tuple[int, GimbalAttitude | None] | None, t_us: int,
                       att: GimbalAttitude | None,
                       luminance: npt.NDArray[np.float32] | None) -> EventPacket | None:
-        """Worker thread: :meth:`_simulate_events` (``esim`` given) with the flood's events merged
-        in (``event_flood_hz``), its CPU time counted."""
+        """Worker thread: :meth:`_simulate_events` with its CPU time counted."""
         cpu0 = time.thread_time()
         try:
-            packet = (self._simulate_events(esim, camera, prev, t_us, att, luminance)
-                      if esim is not None else None)
-            if self._flood is not None and prev is not None:
-                packet = self._flood.add(packet, prev[0], t_us)
-            return packet
+            return self._simulate_events(esim, camera, prev, t_us, att, luminance)
         finally:
             self._cpu_events_s += time.thread_time() - cpu0
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from flightsvc.drivers import observations
-from flightsvc.lab.event_flood import EventFlood, merge_by_time
+from flightsvc.lab.event_flood import FLOOD_PACKET_EVENTS, EventFlood, merge_by_time
 from flightsvc.lab.synthetic_driver import SyntheticSource
 from flightsvc.trackers.faults import SlowedTracker, slowed_factory
 from perception.events import EVENT_DTYPE, EventPacket, make_events
@@ -32,6 +32,13 @@ def test_the_flood_keeps_its_rate_its_window_and_its_seed() -> None:
     again = EventFlood(1_234_567.0, 64, 48, seed=3, pool=1000)
     assert np.array_equal(again.events(0, 1_000_000)["x"], np.concatenate(packets)["x"])
     assert flood.events(5, 5).size == 0
+    # a long window (rendering fell seconds behind) comes as many small packets, never one huge
+    big = EventFlood(2e7, 64, 48, pool=1000)
+    wins = big.windows(0, 2_000_000)
+    assert wins[0][0] == 0 and wins[-1][1] == 2_000_000
+    assert all(b == c for (_, b), (c, _) in itertools.pairwise(wins))
+    assert max(big.events(a, b).size for a, b in wins) <= FLOOD_PACKET_EVENTS
+    assert big.windows(10, 11) == [(10, 11)] and EventFlood(1.0, 8, 8).windows(0, 5) == [(0, 5)]
     with pytest.raises(ValueError, match="event_flood_hz"):
         EventFlood(float("nan"), 64, 48)
 

@@ -123,7 +123,8 @@ def _cmd_bench_soak(args: argparse.Namespace) -> int:
         cfg = SoakConfig(out=Path(args.out), minutes=args.minutes, width=w, height=h, fps=args.fps,
                          events=args.events, tracker=args.tracker, flavour=args.flavour,
                          sample_s=args.sample_s, retarget_s=args.retarget_s, warmup_s=args.warmup_s,
-                         mqtt=args.mqtt, record=args.record)
+                         mqtt=args.mqtt, record=args.record, source_options=tuple(args.option or ()),
+                         tracker_period_ms=args.tracker_period_ms)
     except ValueError as exc:
         raise SoakError(str(exc)) from None
     report = asyncio.run(run_soak(cfg, None if args.quiet else (lambda line: print(line, flush=True))))
@@ -210,6 +211,10 @@ def add_parser(sub: Any) -> None:
                         help="excluded from the growth figures (default a tenth, at least 60 s)")
     b_soak.add_argument("--no-mqtt", dest="mqtt", action="store_false", help="no broker, no MQTT")
     b_soak.add_argument("--no-record", dest="record", action="store_false", help="no recording")
+    b_soak.add_argument("--option", type=key_value, action="append", metavar="KEY=VALUE",
+                        help="driver option for the service, e.g. event_flood_hz=5e7 (repeatable)")
+    b_soak.add_argument("--tracker-period-ms", type=positive_float, metavar="MS",
+                        help="fault injection: every tracker update takes at least MS")
     b_soak.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     b_soak.set_defaults(func=_cmd_bench_soak)
     b_vid = bench_sub.add_parser(

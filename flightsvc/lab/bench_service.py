@@ -328,7 +328,7 @@ async def run_service_bench(cfg: ServiceBenchConfig,
             try:
                 await asyncio.sleep(cfg.settle_s)
                 child_alive()
-                first = await scrape_metrics("127.0.0.1", metrics_port)
+                first = await _scrape(metrics_port, child_alive)
                 w0, cpu0, bench0 = time.monotonic(), _proc_cpu_s(proc.pid), time.process_time()
                 rx0 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
                 sp0 = setpoints(mock)
@@ -338,12 +338,12 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                     await asyncio.sleep(min(cfg.progress_s, w0 + cfg.seconds - now))
                     child_alive()
                     if time.monotonic() - last_print >= cfg.progress_s * 0.99:
-                        cur = await scrape_metrics("127.0.0.1", metrics_port)
+                        cur = await _scrape(metrics_port, child_alive)
                         say(_progress_line(cur, prev, first, time.monotonic() - last_print,
                                            time.monotonic() - w0, handles, w0))
                         prev, last_print = cur, time.monotonic()
                 w1 = time.monotonic()
-                last = await scrape_metrics("127.0.0.1", metrics_port)
+                last = await _scrape(metrics_port, child_alive)
                 cpu1, bench1 = _proc_cpu_s(proc.pid), time.process_time()
                 rss = _proc_peak_rss_mb(proc.pid)
                 rx1 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
@@ -403,6 +403,17 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                "track_box_px": list(b.as_tuple()), **heartbeats(mock, w0, w1),
                **_event_accounting(first, last)},
     )
+
+
+async def _scrape(port: int, alive: Callable[[], None]) -> MetricsReading:
+    """One scrape; a service that died meanwhile is reported with its log (``alive``), not as a
+    refused connection."""
+    try:
+        return await scrape_metrics("127.0.0.1", port)
+    except OSError as exc:
+        await asyncio.sleep(0.5)  # let an exiting child be reaped
+        alive()
+        raise BenchError(f"the service's metrics endpoint stopped answering: {exc}") from None
 
 
 async def _scrape_until_up(port: int, alive: Callable[[], None], timeout_s: float) -> MetricsReading:

@@ -63,6 +63,10 @@ class SoakConfig:
     warmup_s: float | None = None
     mqtt: bool = True
     record: bool = True
+    source_options: tuple[tuple[str, str], ...] = ()
+    """Extra driver options, e.g. ``(("event_flood_hz", "5e7"),)``: memory under an event flood."""
+    tracker_period_ms: float | None = None
+    """Fault injection: the tracker slowed to this period (``run --fault-tracker-period-ms``)."""
 
     def __post_init__(self) -> None:
         for name in ("minutes", "fps", "sample_s", "retarget_s"):
@@ -143,7 +147,9 @@ class SoakReport:
         out = [f"soak: {c.minutes:g} min, {c.width}x{c.height} @ {c.fps:g} fps, events "
                f"{'on' if c.events else 'off'}, tracker {c.tracker}, recording "
                f"{'on' if c.record else 'off'}, MQTT {'on' if c.mqtt else 'off'}; "
-               f"{len(s)} samples every {c.sample_s:g} s, warm-up {c.warmup:g} s"]
+               f"{len(s)} samples every {c.sample_s:g} s, warm-up {c.warmup:g} s"
+               + "".join(f", {k}={v}" for k, v in c.source_options)
+               + (f", tracker padded to {c.tracker_period_ms:g} ms" if c.tracker_period_ms else "")]
         if not s:
             return [*out, "  no samples"]
         last = s[-1]
@@ -307,7 +313,9 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
     start = time.monotonic() + lead_s
     bench = ServiceBenchConfig(width=cfg.width, height=cfg.height, fps=cfg.fps, events=cfg.events,
                                tracker=cfg.tracker, flavour=cfg.flavour, seed=cfg.seed,
-                               record=cfg.out / "recording" if cfg.record else None)
+                               record=cfg.out / "recording" if cfg.record else None,
+                               source_options=cfg.source_options,
+                               tracker_period_ms=cfg.tracker_period_ms)
     cmd = service_command(bench, mav_port, metrics_port, start, cfg.seconds + 120.0)
     if mqtt_port is not None:
         cmd += ["--mqtt", f"mqtt://127.0.0.1:{mqtt_port}"]

@@ -167,7 +167,8 @@ class SoakReport:
             f"  MQTT: {last.mqtt_published} messages published (tracks, health), {last.mqtt_received} "
             f"received back from the broker; recorder dropped {last.recorder_dropped}",
             f"  CPU {last.cpu_s / max(last.t_s, 1e-9) * 100:.0f} % of one core on average; "
-            f"exit code {self.exit_code}; load average {self.load_avg_end[0]:.2f} at the end",
+            f"exit code {self.exit_code}; load average {self.load_avg_end[0]:.2f} at the end; "
+            f"{self.extra.get('samples_missed', 0)} samples missed",
             "  recording: " + (f"{self.recorded_frames} frames read back" if self.recording_error is None
                                else f"UNREADABLE: {self.recording_error}"),
         ]
@@ -265,7 +266,7 @@ def _broker(out: Path) -> Iterator[int]:
             proc.wait()
 
 
-async def _count_tracks(port: int, topic: str, counter: list[int]) -> None:
+async def _count_messages(port: int, topic: str, counter: list[int]) -> None:
     """Count messages on ``topic`` at the broker (reconnecting while the broker is away)."""
     import aiomqtt
 
@@ -321,7 +322,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
         cmd += ["--mqtt", f"mqtt://127.0.0.1:{mqtt_port}"]
     received = [0]
     samples: list[SoakSample] = []
-    retargets = accepted = 0
+    retargets = accepted = missed = 0
     log = tempfile.TemporaryFile(mode="w+", prefix="flightsvc-soak-")  # noqa: SIM115 - closed below
     proc: subprocess.Popen[str] | None = None
     tasks: list[asyncio.Task[None]] = []
@@ -330,7 +331,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)  # noqa: S603, ASYNC220
             say(f"service started (pid {proc.pid}): {' '.join(cmd[1:])}")
             if mqtt_port is not None:
-                tasks.append(asyncio.create_task(_count_tracks(mqtt_port, "flightsvc/#", received)))
+                tasks.append(asyncio.create_task(_count_messages(mqtt_port, "flightsvc/#", received)))
 
             def alive() -> None:
                 if proc is not None and proc.poll() is not None:
@@ -365,7 +366,10 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
                     next_retarget += cfg.retarget_s
                 if now >= next_sample:
                     sample = await _sample(proc.pid, metrics_port, now - t0, received[0])
-                    if sample is not None:
+                    if sample is None:
+                        missed += 1
+                        say(f"  {(now - t0) / 60:6.1f} min: no sample (the metrics did not answer)")
+                    else:
                         samples.append(sample)
                         say(_progress(sample))
                     next_sample += cfg.sample_s
@@ -382,7 +386,8 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
             proc.wait(timeout=10)
         log.close()
     frames, error = _read_back(cfg.out / "recording") if cfg.record else (None, None)
-    return SoakReport(cfg, cmd, samples, retargets, accepted, code, frames, error, os.getloadavg())
+    return SoakReport(cfg, cmd, samples, retargets, accepted, code, frames, error, os.getloadavg(),
+                      extra={"samples_missed": missed})
 
 
 async def _sample(pid: int, metrics_port: int, t_s: float, mqtt_received: int) -> SoakSample | None:

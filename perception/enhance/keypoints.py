@@ -70,9 +70,9 @@ def _nearest(points: F32, candidates: F32, radius: float,
     return idx, d2[np.arange(points.shape[0]), idx] <= radius * radius
 
 
-def _event_frame(x: npt.NDArray[np.int64], y: npt.NDArray[np.int64], region: Region, blur: float) -> F32:
-    frame = np.zeros((region.h, region.w), np.float32)
-    np.add.at(frame, (y, x), 1.0)
+def _event_frame(x: npt.NDArray[np.int32], y: npt.NDArray[np.int32], region: Region, blur: float) -> F32:
+    counts = np.bincount(y * region.w + x, minlength=region.h * region.w)  # np.add.at, 10x faster
+    frame = counts.reshape(region.h, region.w).astype(np.float32)
     if blur > 0:
         frame = np.asarray(cv2.GaussianBlur(frame, (0, 0), blur), np.float32)
     return frame
@@ -93,17 +93,19 @@ def event_harris(events: npt.NDArray[np.void], region: Region, t_ref_us: int, t_
     t = events["t"]
     a, b = np.searchsorted(t, lo, "left"), np.searchsorted(t, hi, "left")
     ev = events[a:b]
-    x = ev["x"].astype(np.int64) - region.x0
-    y = ev["y"].astype(np.int64) - region.y0
+    x = ev["x"].astype(np.int32) - region.x0
+    y = ev["y"].astype(np.int32) - region.y0
     inside = (x >= 0) & (x < region.w) & (y >= 0) & (y < region.h)
     x, y, te = x[inside], y[inside], ev["t"][inside]
     edges = np.linspace(lo, hi, groups + 1)
-    group = np.clip(np.searchsorted(edges, te, "right") - 1, 0, groups - 1)
+    # te is sorted: group g, edges[g] <= t < edges[g + 1], is one slice
+    bounds = np.searchsorted(te, edges, "left")
+    bounds[0], bounds[-1] = 0, te.size
     frames = []
     for g in range(groups):
-        sel = group == g
-        if int(sel.sum()) >= min_events:
-            frames.append(_event_frame(x[sel], y[sel], region, blur))
+        s, e = int(bounds[g]), int(bounds[g + 1])
+        if e - s >= min_events:
+            frames.append(_event_frame(x[s:e], y[s:e], region, blur))
     if len(frames) < 2:
         return KeyPoints.empty()
     if t_obj_us < t_ref_us:

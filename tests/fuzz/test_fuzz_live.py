@@ -68,15 +68,16 @@ def test_log_summary_counts_levels_tracebacks_and_masks_numbers() -> None:
     assert log.messages[0] == ("WARNING mav_bridge.gimbal: gimbal: primary control now N/N, not us", 2)
 
 
-def test_config_is_checked() -> None:
+def test_config_is_checked(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(ValueError, match="rate_hz"):
         LiveFuzzConfig(rate_hz=0.0)
     with pytest.raises(ValueError, match="datagrams"):
         LiveFuzzConfig(datagrams=0)
     with pytest.raises(SystemExit, match="fuzz live: rate_hz"):   # the command says so, no traceback
         main(["fuzz", "live", "--rate", "0"])
-    with pytest.raises(SystemExit, match="WxH"):
+    with pytest.raises(SystemExit) as exc:  # argparse: usage, the reason, exit code 2
         main(["fuzz", "live", "--size", "big"])
+    assert exc.value.code == 2 and "expected WIDTHxHEIGHT" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -110,6 +110,7 @@ class SoakReport:
     command: list[str]
     samples: list[SoakSample]
     retargets: int
+    """Track commands sent (the operator draws only when the target is in view)."""
     retargets_accepted: int
     exit_code: int | None
     recorded_frames: int | None
@@ -157,7 +158,9 @@ class SoakReport:
         out += [
             f"  flight: {last.t_s / 60:.1f} min after the first track command, {last.frames} frames "
             f"({last.frames / max(last.t_s, 1e-9):.1f} fps), {self.retargets_accepted} of "
-            f"{self.retargets} track commands accepted, tracker {last.tracker_state} at the end",
+            f"{self.retargets} track commands accepted (the target out of view "
+            f"{self.extra.get('target_out_of_view', 0)} times: none sent), tracker "
+            f"{last.tracker_state} at the end",
             f"  RSS {s[0].rss_mb:.0f} MB at the start, {min(x.rss_mb for x in s):.0f}-"
             f"{max(x.rss_mb for x in s):.0f} MB over the flight; growth after the warm-up "
             + ("-" if growth is None else f"{growth:+.2f} %"),
@@ -169,8 +172,8 @@ class SoakReport:
             f"  CPU {last.cpu_s / max(last.t_s, 1e-9) * 100:.0f} % of one core on average; "
             f"exit code {self.exit_code}; load average {self.load_avg_end[0]:.2f} at the end; "
             f"{self.extra.get('samples_missed', 0)} samples missed",
-            "  recording: " + (f"{self.recorded_frames} frames read back" if self.recording_error is None
-                               else f"UNREADABLE: {self.recording_error}"),
+            "  recording: " + ("off" if not c.record else f"{self.recorded_frames} frames read back"
+                               if self.recording_error is None else f"UNREADABLE: {self.recording_error}"),
         ]
         return out
 
@@ -322,7 +325,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
         cmd += ["--mqtt", f"mqtt://127.0.0.1:{mqtt_port}"]
     received = [0]
     samples: list[SoakSample] = []
-    retargets = accepted = missed = 0
+    retargets = accepted = missed = out_of_view = 0
     log = tempfile.TemporaryFile(mode="w+", prefix="flightsvc-soak-")  # noqa: SIM115 - closed below
     proc: subprocess.Popen[str] | None = None
     tasks: list[asyncio.Task[None]] = []
@@ -347,22 +350,25 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
                     raise SoakError("the camera was not discovered within 120 s")
                 await asyncio.sleep(0.2)
 
-            async def retarget() -> bool:
+            async def retarget() -> str:
+                """The operator draws the true box: "accepted", "refused" or "out of view"."""
                 vis = scene.visibility_at(round((time.monotonic() - start) * 1e6), mock.gimbal_attitude())
                 if vis.box is None:
-                    return False
+                    return "out of view"  # the gimbal lost the target: nothing to draw on
                 b, W, H = vis.box, cfg.width, cfg.height
                 handle = gcs.track_rectangle(CAMERA, b.x / W, b.y / H, (b.x + b.w) / W, (b.y + b.h) / H)
                 await runner.wait_command(handle, timeout_s=10.0)
-                return handle.result == 0
+                return "accepted" if handle.result == 0 else "refused"
 
             t0 = time.monotonic()
             next_retarget = next_sample = t0
             while (now := time.monotonic()) < t0 + cfg.seconds:
                 alive()
                 if now >= next_retarget:
-                    retargets += 1
-                    accepted += await retarget()
+                    outcome = await retarget()
+                    retargets += outcome != "out of view"
+                    accepted += outcome == "accepted"
+                    out_of_view += outcome == "out of view"
                     next_retarget += cfg.retarget_s
                 if now >= next_sample:
                     sample = await _sample(proc.pid, metrics_port, now - t0, received[0])
@@ -387,7 +393,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
         log.close()
     frames, error = _read_back(cfg.out / "recording") if cfg.record else (None, None)
     return SoakReport(cfg, cmd, samples, retargets, accepted, code, frames, error, os.getloadavg(),
-                      extra={"samples_missed": missed})
+                      extra={"samples_missed": missed, "target_out_of_view": out_of_view})
 
 
 async def _sample(pid: int, metrics_port: int, t_s: float, mqtt_received: int) -> SoakSample | None:

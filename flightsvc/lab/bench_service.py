@@ -25,6 +25,9 @@ Measured over the steady window (``seconds`` after the track command was acknowl
   end (bucket estimates, within one R10 bucket: about ±12 %): frame→status, frame→gimbal, tracker
   update, ACK inside the service, capture, event assembly;
 * frames processed / delivered by the source / dropped, event rate;
+* the camera's heartbeats at the GCS (how late each came) and the event queue's books (received,
+  handed on, dropped, queued: with ``--option event_flood_hz=...`` and ``tracker_period_ms`` the
+  overload bench);
 * CPU of the service process (``/proc/PID/stat`` utime + stime over wall, % of one core), split by
   the service's own account into the source (synthetic: frame rendering, event simulation; replay:
   frame decoding, event-file reading), the tracker's worker thread and the rest (event loop:

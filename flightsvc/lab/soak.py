@@ -4,10 +4,11 @@ The service runs as it flies (``flightsvc run`` in a child process: the live syn
 configured tracker, ``--record`` and ``--mqtt`` on, its metrics endpoint) against the mock
 autopilot and ground station in this process and a real Mosquitto broker started here. The
 operator draws the target's true box again every ``retarget_s`` (so commands, tracker restarts and
-the gimbal hand-over repeat all flight long), an MQTT client counts the track messages that reach
-the broker. Every ``sample_s`` the child is sampled from outside (``/proc/PID``: resident memory,
-native threads, open file descriptors, CPU) and from its metrics (asyncio tasks, Python threads,
-frames, MQTT and recorder counters).
+the gimbal hand-over repeat all flight long; when the target is out of view no command is sent),
+an MQTT client counts the messages (tracks, health) that reach the broker. Every ``sample_s`` the
+child is sampled from outside (``/proc/PID``: resident memory, native threads, open file
+descriptors, CPU) and from its metrics (asyncio tasks, Python threads, frames, MQTT and recorder
+counters).
 
 Verdict (:class:`SoakReport`): after the warm-up (``warmup_s``, default a tenth of the flight,
 at least 60 s), the RSS growth (median of the last tenth of the samples against the median of the

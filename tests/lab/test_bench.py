@@ -95,7 +95,11 @@ def test_bench_service_overload_smoke() -> None:
     assert report.frames_dropped > 0 and report.processed_fps < 8.0  # 150 ms a frame at most ~6.7
     assert x["events_received"] > 2e6 and x["events_dropped"] > 0  # ~1 M ev/s over 3 s
     assert 0 < report.events < x["events_received"]
-    assert abs(x["events_unaccounted"]) <= capacity + 1e6 / 20  # in flight: a queue and a frame
+    # in flight at a scrape (drained, not yet handed on): at most a queue's worth or, a packet
+    # larger than the bound being kept alone, a packet; one of each at the two scrapes
+    from flightsvc.lab.event_flood import FLOOD_PACKET_EVENTS
+
+    assert abs(x["events_unaccounted"]) <= 2 * max(capacity, FLOOD_PACKET_EVENTS)
     assert x["heartbeats"] >= 2 and x["heartbeat_late_ms"]["max"] >= 0
     text = "\n".join(report.lines())
     assert "event queue:" in text and "camera heartbeats at the GCS" in text

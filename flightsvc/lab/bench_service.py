@@ -53,7 +53,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -61,6 +60,7 @@ import numpy.typing as npt
 
 from flightsvc.errors import FlightsvcError
 from flightsvc.lab._bench_gcs import CAMERA, count, gimbal_rate_deg_s, heartbeats, setpoints
+from flightsvc.lab._proc import cpu_seconds, free_port, peak_rss_mb
 from flightsvc.lab.bench_service_report import Quantiles, ServiceBenchConfig, ServiceBenchReport
 from flightsvc.stats import MetricsReading, scrape_metrics
 
@@ -80,32 +80,6 @@ class BenchError(FlightsvcError):
 
 # ------------------------------------------------------------------------------------------------
 # the child process
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _proc_cpu_s(pid: int) -> float | None:
-    """utime + stime of a process, seconds (``None`` without /proc)."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text.rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _proc_peak_rss_mb(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def service_command(cfg: ServiceBenchConfig, mavlink_port: int, metrics_port: int,
@@ -245,8 +219,8 @@ async def run_service_bench(cfg: ServiceBenchConfig,
     gcs = mock.gcs
     assert gcs is not None
     scene = Scene(spec) if recording is None else None
-    mav_port = _free_port(socket.SOCK_DGRAM)
-    metrics_port = _free_port(socket.SOCK_STREAM)
+    mav_port = free_port(socket.SOCK_DGRAM)
+    metrics_port = free_port(socket.SOCK_STREAM)
     start = time.monotonic() + cfg.lead_s
     budget = cfg.startup_timeout_s + cfg.command_scene_s + cfg.settle_s + cfg.seconds + 30.0
     cmd = service_command(cfg, mav_port, metrics_port, start, budget)
@@ -332,7 +306,7 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                 await asyncio.sleep(cfg.settle_s)
                 child_alive()
                 first = await _scrape(metrics_port, child_alive)
-                w0, cpu0, bench0 = time.monotonic(), _proc_cpu_s(proc.pid), time.process_time()
+                w0, cpu0, bench0 = time.monotonic(), cpu_seconds(proc.pid), time.process_time()
                 rx0 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
                 sp0 = setpoints(mock)
                 last_print = w0
@@ -347,8 +321,8 @@ async def run_service_bench(cfg: ServiceBenchConfig,
                         prev, last_print = cur, time.monotonic()
                 w1 = time.monotonic()
                 last = await _scrape(metrics_port, child_alive)
-                cpu1, bench1 = _proc_cpu_s(proc.pid), time.process_time()
-                rss = _proc_peak_rss_mb(proc.pid)
+                cpu1, bench1 = cpu_seconds(proc.pid), time.process_time()
+                rss = peak_rss_mb(proc.pid)
                 rx1 = count(mock, "CAMERA_TRACKING_IMAGE_STATUS", Direction.RX)
                 sp1 = setpoints(mock)
                 statuses = mock.recorder.messages(

@@ -37,6 +37,7 @@ from typing import Any
 
 from flightsvc.errors import FlightsvcError
 from flightsvc.lab._bench_gcs import CAMERA
+from flightsvc.lab._proc import free_port, resources
 from flightsvc.stats import scrape_metrics
 
 __all__ = ["SoakConfig", "SoakError", "SoakReport", "SoakSample", "run_soak"]
@@ -219,26 +220,6 @@ class SoakReport:
 # outside views of the child
 
 
-def _proc(pid: int) -> tuple[float, int, int, float] | None:
-    """RSS (MB), native threads, open descriptors, CPU seconds of ``pid`` (``None``: gone)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-        fds = len(os.listdir(f"/proc/{pid}/fd"))
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
-    rss = int(fields["VmRSS"].split()[0]) / 1024.0
-    cpu = (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")
-    return rss, int(fields["Threads"]), fds, cpu
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextlib.contextmanager
 def _broker(out: Path) -> Iterator[int]:
     """A loopback Mosquitto on a free port (its config and log in ``out``); yields the port."""
@@ -246,7 +227,7 @@ def _broker(out: Path) -> Iterator[int]:
                                            else None)
     if binary is None:
         raise SoakError("mosquitto is not installed (apt-get install mosquitto), or run with --no-mqtt")
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     conf = out / "mosquitto.conf"
     conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
                     f"log_dest file {out / 'mosquitto.log'}\n", encoding="utf-8")
@@ -313,7 +294,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
     gcs = mock.gcs
     assert gcs is not None
     scene = Scene(spec)
-    mav_port, metrics_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+    mav_port, metrics_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     lead_s = 5.0
     start = time.monotonic() + lead_s
     bench = ServiceBenchConfig(width=cfg.width, height=cfg.height, fps=cfg.fps, events=cfg.events,
@@ -398,7 +379,7 @@ async def _fly(cfg: SoakConfig, mqtt_port: int | None, say: Callable[[str], None
 
 
 async def _sample(pid: int, metrics_port: int, t_s: float, mqtt_received: int) -> SoakSample | None:
-    outside = _proc(pid)
+    outside = resources(pid)
     try:
         m = await scrape_metrics("127.0.0.1", metrics_port, timeout_s=5.0)
     except OSError:

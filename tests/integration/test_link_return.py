@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from flightsvc.lab._proc import free_port
 from flightsvc.lab.scenario import closed_loop_mock_config, closed_loop_spec
 from flightsvc.lab.synthetic_driver import SyntheticSource
 from flightsvc.service import ComponentConfig, FlightService
@@ -23,12 +24,6 @@ CAMERA = (1, 100)
 DOWN_S = 4.0
 """Past the heartbeat freshness (3 s); with the old 5 s back-off cap the next attempt after this
 came 2.3 s after the return."""
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class _TcpToUdp(asyncio.DatagramProtocol):
@@ -89,7 +84,7 @@ async def _flight() -> dict[str, Any]:
     mock = MockAutopilot(closed_loop_mock_config(spec, Flavour.ARDUPILOT))
     gcs = mock.gcs
     assert gcs is not None
-    udp_port, tcp_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+    udp_port, tcp_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     relay = Relay(tcp_port, udp_port)
     source = SyntheticSource(spec=spec, endless=True)
     app = FlightService(ComponentConfig(mavlink_url=f"tcpout://127.0.0.1:{tcp_port}", tracker="csrt"),

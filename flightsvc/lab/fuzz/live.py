@@ -46,6 +46,8 @@ from pathlib import Path
 from typing import IO, Any, Final
 
 from flightsvc.errors import FlightsvcError
+from flightsvc.lab._bench_gcs import CAMERA
+from flightsvc.lab._proc import cpu_seconds, free_port
 from flightsvc.lab.bench_service_report import Quantiles
 from flightsvc.lab.fuzz._live_report import (
     PHASES,
@@ -60,8 +62,6 @@ from flightsvc.stats import MetricsReading, scrape_metrics
 __all__ = ["GCS_IDS", "PHASES", "LiveFuzzConfig", "LiveFuzzError", "LiveFuzzReport", "LogSummary",
            "PhaseFigures", "PostChecks", "run_live_fuzz"]
 
-CAMERA: Final = (1, 100)
-"""The child's camera component (system 1 adopted from the mock autopilot, component 100)."""
 GCS_IDS: Final = (250, 190)
 _REQUEST_MESSAGE, _CAMERA_INFORMATION, _ACTIVE = 512, 259, 1
 _COUNTERS: Final = ("frames", "frame_errors", "tracker_errors", "commands", "mavlink_decoded",
@@ -70,20 +70,6 @@ _COUNTERS: Final = ("frames", "frame_errors", "tracker_errors", "commands", "mav
 
 class LiveFuzzError(FlightsvcError):
     """The live fuzz could not run (the service did not start, the flooder failed, ...)."""
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _proc_cpu_s(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def udp_drops(port: int) -> int | None:
@@ -128,7 +114,7 @@ class _Run:
         assert self.mock.gcs is not None
         self.gcs = self.mock.gcs
         self.scene = Scene(self.spec)
-        self.metrics_port = _free_port(socket.SOCK_STREAM)
+        self.metrics_port = free_port(socket.SOCK_STREAM)
         self.probes: list[Any] = []
         self.proc: subprocess.Popen[str] | None = None
         self.start_s = 0.0
@@ -146,7 +132,7 @@ class _Run:
         with contextlib.suppress(OSError, TimeoutError, ValueError):
             reading = await scrape_metrics("127.0.0.1", self.metrics_port, timeout_s=5.0)
         assert self.proc is not None
-        return _Sample(time.monotonic(), reading, _proc_cpu_s(self.proc.pid))
+        return _Sample(time.monotonic(), reading, cpu_seconds(self.proc.pid))
 
     async def wait(self, runner: Any, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -294,7 +280,7 @@ async def run_live_fuzz(cfg: LiveFuzzConfig, progress: Callable[[str], None] | N
 
     say = progress or (lambda _line: None)
     run = _Run(cfg, say)
-    mav_port = _free_port(socket.SOCK_DGRAM)
+    mav_port = free_port(socket.SOCK_DGRAM)
     run.start_s = time.monotonic() + cfg.lead_s
     budget = (cfg.startup_timeout_s + cfg.command_scene_s + 2 * cfg.phase_s + cfg.seconds + cfg.check_s
               + 60.0)

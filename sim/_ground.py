@@ -6,6 +6,7 @@ texel of any pyramid level to ground metres (:class:`GroundTexture`, :func:`make
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -13,6 +14,49 @@ import cv2
 import numpy as np
 
 from sim._procedural import F32, F64, _ro, _value_noise, to_gray
+
+
+class GroundStyle(enum.StrEnum):
+    """The kind of land under the drone. Only ``FARMLAND`` is used by the training and tuning
+    suites; the others exist for the ``hdr-shift`` suite (scenes nobody trained or tuned on)."""
+
+    FARMLAND = "farmland"
+    """Fields with crop rows, grass and bare soil, roads (the default)."""
+    ARID = "arid"
+    """Sand, rock and scrub in ochre and grey, faint rows, dusty roads."""
+    SNOW = "snow"
+    """Snow fields with little texture, dark patches of rock and forest, cleared roads."""
+
+
+_PALETTES = {
+    GroundStyle.FARMLAND: [
+        [0.10, 0.30, 0.20],  # green crop (BGR)
+        [0.08, 0.22, 0.16],  # dark grass
+        [0.14, 0.26, 0.32],  # dry grass / straw
+        [0.12, 0.18, 0.26],  # bare brown soil
+        [0.09, 0.25, 0.22],  # meadow
+        [0.18, 0.30, 0.36],  # stubble, bright
+    ],
+    GroundStyle.ARID: [
+        [0.30, 0.42, 0.52],  # sand
+        [0.22, 0.30, 0.38],  # ochre soil
+        [0.26, 0.27, 0.28],  # grey rock
+        [0.12, 0.20, 0.18],  # scrub
+        [0.34, 0.46, 0.55],  # pale dune
+        [0.18, 0.22, 0.30],  # red-brown gravel
+    ],
+    GroundStyle.SNOW: [
+        [0.80, 0.78, 0.76],  # fresh snow
+        [0.70, 0.68, 0.66],  # packed snow
+        [0.76, 0.72, 0.70],  # snow in shade
+        [0.12, 0.14, 0.13],  # rock
+        [0.08, 0.14, 0.10],  # conifers
+        [0.66, 0.66, 0.64],  # old snow
+    ],
+}
+_DETAIL = {GroundStyle.FARMLAND: (0.55, 0.6, 0.35), GroundStyle.ARID: (0.7, 0.45, 0.12),
+           GroundStyle.SNOW: (0.85, 0.2, 0.05)}
+"""Per style: the fine detail's base and amplitude, and the crop rows' depth."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -41,8 +85,10 @@ class GroundTexture:
 
 def make_ground(
     rng: np.random.Generator, *, size_px: int = 1536, size_m: float = 192.0, n_levels: int = 6,
+    style: GroundStyle = GroundStyle.FARMLAND,
 ) -> GroundTexture:
-    """Fields (crop rows, grass, bare soil), roads with lane marks, fine grass/soil detail."""
+    """Fields (crop rows, grass, bare soil), roads with lane marks, fine grass/soil detail; the
+    ``style`` swaps the palette and the texture's depth (the same random draws for every style)."""
     n = size_px
     texel = size_m / n
     coarse = n // 4
@@ -57,14 +103,8 @@ def make_ground(
     field_c = np.argmin(d2, axis=-1).astype(np.int32)
     field = cv2.resize(field_c, (n, n), interpolation=cv2.INTER_NEAREST)
 
-    palette = np.array([
-        [0.10, 0.30, 0.20],  # green crop (BGR)
-        [0.08, 0.22, 0.16],  # dark grass
-        [0.14, 0.26, 0.32],  # dry grass / straw
-        [0.12, 0.18, 0.26],  # bare brown soil
-        [0.09, 0.25, 0.22],  # meadow
-        [0.18, 0.30, 0.36],  # stubble, bright
-    ], dtype=np.float32)
+    palette = np.array(_PALETTES[style], dtype=np.float32)
+    base, amplitude, rows_depth = _DETAIL[style]
     ftype = rng.integers(0, len(palette), size=n_fields)
     colour = palette[ftype] * rng.uniform(0.8, 1.25, size=(n_fields, 1)).astype(np.float32)
     theta = rng.uniform(0, math.pi, size=n_fields).astype(np.float32)
@@ -75,14 +115,14 @@ def make_ground(
     ys = (np.arange(n, dtype=np.float32) * np.float32(texel))[:, None]
     cth, sth = np.cos(theta) / period_m, np.sin(theta) / period_m
     phase = xs * cth[field] + ys * sth[field]
-    stripes = 1.0 + (0.35 * rows_on)[field] * np.sin(np.float32(2.0 * math.pi) * phase)
+    stripes = 1.0 + (rows_depth * rows_on)[field] * np.sin(np.float32(2.0 * math.pi) * phase)
     del phase
 
     # fine grass/soil detail: a 512-texel (64 m) noise tile repeated, modulated by mid noise
     tile = _value_noise(rng, min(n, 512), 16, 4, persistence=0.6)
     fine = np.tile(tile, (n // tile.shape[0], n // tile.shape[1]))
     mid = cv2.resize(_value_noise(rng, n // 4, 12, 3), (n, n), interpolation=cv2.INTER_LINEAR)
-    detail = (0.55 + 0.6 * fine) * (0.75 + 0.5 * mid) * stripes
+    detail = (base + amplitude * fine) * (0.75 + 0.5 * mid) * stripes
     bgr = colour[field] * detail[..., None]
     del fine, stripes
 

@@ -24,6 +24,10 @@ class TargetKind(enum.StrEnum):
     QUADROTOR = "quadrotor"
     HOT_BLOB = "hot_blob"
     """A small hot object (e.g. a burning spot or a tiny drone seen in thermal IR)."""
+    TRUCK = "truck"
+    """A cab-over lorry, 9 x 2.5 m, ribbed box body (the ``hdr-shift`` suite only)."""
+    CYCLIST = "cyclist"
+    """A rider on a bicycle seen from above, 1.8 x 0.6 m (the ``hdr-shift`` suite only)."""
 
 
 class OccluderKind(enum.StrEnum):
@@ -144,6 +148,10 @@ def make_target(kind: TargetKind, rng: np.random.Generator) -> tuple[Sprite, flo
         bgr = wa[..., None] * body_col + (1 - wa[..., None]) * rotor_col
         thermal = 0.45 + 0.4 * rotors * (1 - arms) + 0.3 * arms
         return _sprite(bgr, alpha, thermal, L, W), 12.0
+    if kind is TargetKind.TRUCK:
+        return _truck(rng), 3.2
+    if kind is TargetKind.CYCLIST:
+        return _cyclist(rng), 1.6
     # HOT_BLOB
     L = W = 0.8
     h = w = 16
@@ -153,6 +161,47 @@ def make_target(kind: TargetKind, rng: np.random.Generator) -> tuple[Sprite, flo
     bgr = np.full((h, w, 3), 0.3, np.float32) * (1.0 - 0.4 * r2)[..., None]
     thermal = (0.55 + 0.4 * np.exp(-r2 * 2.5)).astype(np.float32)
     return _sprite(bgr, alpha, thermal, L, W), 0.5
+
+
+def _truck(rng: np.random.Generator) -> Sprite:
+    """A lorry: a ribbed box body (light, seeded tint) behind a darker cab with a windscreen."""
+    L, W, h, w = 9.0, 2.5, 28, 100
+    alpha = _aa_mask(h, w, lambda c, s: _rounded_rect(c, s, 1, 1, w - 2, h - 2, 2))
+    u = (np.arange(w, dtype=np.float32) + 0.5) / w
+    body = np.float32(rng.uniform(0.45, 0.85)) * rng.uniform(0.8, 1.0, 3).astype(np.float32)
+    cab = np.array([0.05, 0.1, 0.5], np.float32) * rng.uniform(0.5, 1.5)
+    ribs = (0.85 + 0.15 * np.cos(2.0 * math.pi * u * 24.0)).astype(np.float32)
+    bgr = np.ones((h, w, 3), np.float32) * body * ribs[None, :, None]
+    front = u > 0.8
+    bgr[:, front] = cab
+    bgr[:, (u > 0.78) & (u <= 0.8)] = 0.04  # the gap between cab and body
+    bgr[3:-3, u > 0.93] = np.array([0.03, 0.03, 0.035], np.float32)  # windscreen
+    bgr += rng.normal(0, 0.01, size=bgr.shape).astype(np.float32)
+    thermal = np.full((h, w), 0.36, np.float32)
+    thermal[:, front] = 0.8  # engine under the cab
+    return _sprite(bgr, alpha, thermal, L, W)
+
+
+def _cyclist(rng: np.random.Generator) -> Sprite:
+    """A cyclist: two thin wheels in line, a frame, and the rider's back and helmet over them."""
+    L, W, h, w = 1.8, 0.6, 12, 36
+    shirt = rng.uniform(0.1, 0.8, size=3).astype(np.float32)
+
+    def bike(c: npt.NDArray[np.uint8], s: int) -> None:
+        cv2.line(c, (1 * s, h * s // 2), ((w - 1) * s, h * s // 2), 255, max(1, s))
+        cv2.line(c, (w * s // 3, h * s // 2 - 2 * s), (w * s // 3, h * s // 2 + 2 * s), 255, max(1, s))
+
+    def rider(c: npt.NDArray[np.uint8], s: int) -> None:
+        cv2.ellipse(c, (w * s // 2, h * s // 2), (8 * s, h * s // 2 - s), 0, 0, 360, 255, -1)
+        cv2.circle(c, (w * s // 2 + 7 * s, h * s // 2), 3 * s, 255, -1)
+
+    frame, body = _aa_mask(h, w, bike), _aa_mask(h, w, rider)
+    alpha = np.maximum(frame, body)
+    wb = body / np.maximum(alpha, 1e-6)
+    tyres = np.array([0.04, 0.04, 0.04], np.float32)
+    bgr = (wb[..., None] * shirt + (1.0 - wb[..., None]) * tyres).astype(np.float32)
+    thermal = (0.3 + 0.45 * body).astype(np.float32)
+    return _sprite(bgr, alpha, thermal, L, W)
 
 
 def _rounded_rect(c: npt.NDArray[np.uint8], s: int, x0: int, y0: int, x1: int, y1: int,

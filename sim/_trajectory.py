@@ -26,7 +26,7 @@ class TrajectoryKind(enum.StrEnum):
 def nominal_speed_m_s(kind: TargetKind) -> float:
     """Typical speed: car 8 m/s (~30 km/h), person 1.4 m/s, quadrotor 5 m/s, hot blob 2 m/s."""
     return {TargetKind.CAR: 8.0, TargetKind.PERSON: 1.4, TargetKind.QUADROTOR: 5.0,
-            TargetKind.HOT_BLOB: 2.0}[kind]
+            TargetKind.HOT_BLOB: 2.0, TargetKind.TRUCK: 7.0, TargetKind.CYCLIST: 4.5}[kind]
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -27,7 +27,16 @@ multiplier of the local programs:
 * ``FLICKER``: mains flicker ``1 + depth * sin(2 pi f t)`` (default 100 Hz, the double of a
   50 Hz mains, depth 0.12), which 30 fps frames alias into a 10 Hz beat. Deeper flicker makes
   every pixel fire every half period (depth 0.35 gave ~150 M events in 4 s at 346x260).
+* ``PULSE``: the global gain swings in log between ``gain_start`` and ``gain_end`` at
+  ``pulse_hz`` (``g = g0 * (g1 / g0) ** (0.5 - 0.5 cos(2 pi f t))``): auto-exposure hunting, or
+  a sun that keeps going in and out of fast clouds.
+* ``CLOUD_SHADOWS``: soft, blotchy cloud shadows (seeded low-frequency noise thresholded at
+  about half cover, gain ``shadow_gain`` in the shade) drifting across the image along
+  ``direction_rad``, one image width over the run.
 * ``NORMAL``: constant, ``M = 1``.
+
+``PULSE`` and ``CLOUD_SHADOWS`` are used by the ``hdr-shift`` suite only: light programs no
+training or tuning suite has.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -64,6 +74,8 @@ class IlluminationProgram(enum.StrEnum):
     SHADOW_BANDS = "shadow_bands"
     GLARE = "glare"
     FLICKER = "flicker"
+    PULSE = "pulse"
+    CLOUD_SHADOWS = "cloud_shadows"
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +96,7 @@ class IlluminationSpec:
     flicker_hz: float = 100.0
     flicker_depth: float = 0.12
     direction_rad: float = 0.0
+    pulse_hz: float = 0.6
 
     def __post_init__(self) -> None:
         gains = (self.gain_start, self.gain_end, self.tunnel_gain, self.shadow_gain)
@@ -124,6 +137,19 @@ def _smoothstep(x: F32) -> F32:
     return y
 
 
+def _cloud_field(rng: np.random.Generator, width_px: int, height_px: int) -> F32:
+    """Cloud cover in [0, 1] on a canvas twice the image per axis: blurred noise at a few image
+    fractions, thresholded softly at its median (about half the sky in shade)."""
+    w, h = 2 * width_px, 2 * height_px
+    coarse = rng.random((max(2, h // 48), max(2, w // 48))).astype(np.float32)
+    fine = rng.random((max(2, h // 12), max(2, w // 12))).astype(np.float32)
+    field = (cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
+             + 0.35 * cv2.resize(fine, (w, h), interpolation=cv2.INTER_CUBIC))
+    field = cv2.GaussianBlur(field, (0, 0), max(width_px, height_px) / 40.0)
+    med, spread = float(np.median(field)), float(field.std()) + 1e-6
+    return _smoothstep(((field - med) / (0.6 * spread) * 0.5 + 0.5).astype(np.float32))
+
+
 class Illumination:
     """Applies an :class:`IlluminationSpec` to radiance images of one sensor size.
 
@@ -154,6 +180,9 @@ class Illumination:
         # glare path: from one seeded point to another
         self._glare_p0 = rng.uniform([0.2, 0.15], [0.5, 0.45])
         self._glare_p1 = rng.uniform([0.5, 0.3], [0.8, 0.6])
+        self._clouds: F32 | None = None
+        if spec.program is IlluminationProgram.CLOUD_SHADOWS:  # drawn last: others keep their draws
+            self._clouds = _cloud_field(rng, width_px, height_px)
 
     def normalised_time(self, t_us: int) -> float:
         return min(max((t_us - self.t_start_us) / self.duration_us, 0.0), 1.0)
@@ -162,6 +191,9 @@ class Illumination:
         """The spatially constant factor at ``t_us`` (luminance programs and flicker)."""
         s = self.normalised_time(t_us)
         g = luminance_gain(self.spec, s)
+        if self.spec.program is IlluminationProgram.PULSE:
+            k = 0.5 - 0.5 * math.cos(2.0 * math.pi * self.spec.pulse_hz * t_us * 1e-6 + self._phase)
+            g = self.spec.gain_start * (self.spec.gain_end / self.spec.gain_start) ** k
         if self.spec.program is IlluminationProgram.FLICKER:
             g *= 1.0 + self.spec.flicker_depth * math.sin(
                 2.0 * math.pi * self.spec.flicker_hz * t_us * 1e-6 + self._phase)
@@ -179,6 +211,14 @@ class Illumination:
             d = np.abs(self._along - centre) - w / 2.0
             inside = 1.0 - _smoothstep((d + edge / 2.0) / edge)
             return (1.0 + (sp.tunnel_gain - 1.0) * inside).astype(np.float32)
+        if sp.program is IlluminationProgram.CLOUD_SHADOWS and self._clouds is not None:
+            c, sn = math.cos(sp.direction_rad), math.sin(sp.direction_rad)
+            dx, dy = s * self.width_px * c, s * self.height_px * sn
+            m = np.array([[1.0, 0.0, -dx - self.width_px / 2.0],
+                          [0.0, 1.0, -dy - self.height_px / 2.0]])
+            shade = cv2.warpAffine(self._clouds, m, (self.width_px, self.height_px),
+                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            return (1.0 + (sp.shadow_gain - 1.0) * shade).astype(np.float32)
         if sp.program is IlluminationProgram.SHADOW_BANDS:
             ph = 2.0 * math.pi * (self._along / sp.shadow_period_norm - 1.5 * s) + self._phase
             band = _smoothstep((np.sin(ph).astype(np.float32) - 0.1) * 4.0)

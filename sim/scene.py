@@ -44,6 +44,7 @@ from sim.camera import GimbalAttitude, PosedCamera, VehiclePose, Vibration, pose
 from sim.compositing import TargetVisibility, composite, texels_per_px
 from sim.illumination import Illumination, IlluminationSpec
 from sim.world import (
+    GroundStyle,
     GroundTexture,
     OccluderKind,
     Placed,
@@ -189,6 +190,8 @@ class SceneSpec:
     event_camera: bool = True
     """Whether the rig has an event camera: ``False`` renders and exports frames only (thermal
     cores usually fly alone). The defaults of the last three fields change nothing."""
+    ground_style: GroundStyle = GroundStyle.FARMLAND
+    """The land under the drone (:class:`~sim.world.GroundStyle`); the default changes nothing."""
 
     def __post_init__(self) -> None:
         if self.width_px < 16 or self.height_px < 16:
@@ -248,7 +251,7 @@ class Scene:
     def __init__(self, spec: SceneSpec) -> None:
         self.spec = spec
         self.intrinsics = Intrinsics.from_fov(spec.width_px, spec.height_px, spec.hfov_rad)
-        self.ground: GroundTexture = make_ground(spec_rng(spec, "ground"))
+        self.ground: GroundTexture = make_ground(spec_rng(spec, "ground"), style=spec.ground_style)
         self.target_sprite, default_height = make_target(spec.target, spec_rng(spec, "target"))
         traj = spec.trajectory
         height = default_height if traj.height_m is None else traj.height_m

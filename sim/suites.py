@@ -4,6 +4,10 @@ third seed set, to check a choice made on hdr-val), ``hdr-train``, and the long-
 ``longterm-dev`` (choose settings here) / ``longterm-check`` (the same scenarios at other seeds,
 for reporting only).
 
+``hdr-shift`` is the distribution-shift suite: targets (a lorry, a cyclist), grounds (arid, snow)
+and light programs (pulse, cloud shadows) that no training or tuning suite has; report on it,
+never choose on it (seeds 5001..5016).
+
 ``hdr-dev``, ``hdr-val`` + ``hdr-check`` and ``hdr-train`` use disjoint seed ranges (1..99,
 101..299 and 1000+),
 346x260 (DAVIS346-like) at 30 fps, 120 frames (4 s) per sequence. ``longterm-dev`` and
@@ -28,7 +32,7 @@ from sim.scene import (
     VibrationSpec,
     YawExcursionSpec,
 )
-from sim.world import OccluderKind, TargetKind, TrajectoryKind
+from sim.world import GroundStyle, OccluderKind, TargetKind, TrajectoryKind
 
 __all__ = ["SUITES", "suite_names", "suite_specs"]
 
@@ -53,11 +57,23 @@ _HARSH: dict[str, IlluminationSpec] = {
 }
 
 
+_SHIFT_LIGHT: dict[str, IlluminationSpec] = {
+    "pulse": IlluminationSpec(P.PULSE, gain_start=0.05, gain_end=2.5, pulse_hz=0.6),
+    "pulse-fast": IlluminationSpec(P.PULSE, gain_start=0.1, gain_end=4.0, pulse_hz=1.5),
+    "pulse-dark": IlluminationSpec(P.PULSE, gain_start=0.01, gain_end=1.0, pulse_hz=0.4),
+    "clouds": IlluminationSpec(P.CLOUD_SHADOWS, shadow_gain=0.12, direction_rad=0.7),
+    "clouds-deep": IlluminationSpec(P.CLOUD_SHADOWS, shadow_gain=0.03, direction_rad=2.2),
+}
+"""Light programs of the ``hdr-shift`` suite only (kept out of ``_HARSH``, which the training
+suite cycles through)."""
+
+
 def _spec(name: str, seed: int, split: Split, program: str, target: TargetKind, *,
           modality: Modality = Modality.RGB, n_frames: int = _N, width: int = _W,
           height: int = _H, **kw: object) -> SceneSpec:
+    light = _HARSH[program] if program in _HARSH else _SHIFT_LIGHT[program]
     return SceneSpec(name=name, seed=seed, modality=modality, width_px=width, height_px=height,
-                     n_frames=n_frames, target=target, illumination=_HARSH[program],
+                     n_frames=n_frames, target=target, illumination=light,
                      split=split, **kw)  # type: ignore[arg-type]
 
 
@@ -146,6 +162,44 @@ def _train() -> list[SceneSpec]:
     return out
 
 
+def _shift() -> list[SceneSpec]:
+    """The distribution-shift suite (seeds 5001-5016): every sequence has a target kind and a
+    ground or light program that ``hdr-train``, ``hdr-dev``/``-val``/``-check`` and the long-term
+    suites never use (a lorry or a cyclist; arid or snowy land; a pulsing or cloud-shadowed sun),
+    so a tracker tuned on those suites meets it as new. Report on it; never choose on it."""
+    e = Split.EVAL
+    t, cy = TargetKind.TRUCK, TargetKind.CYCLIST
+    g, ir = Modality.GRAY, Modality.IR
+    arid, snow, farm = GroundStyle.ARID, GroundStyle.SNOW, GroundStyle.FARMLAND
+    return [
+        _spec("shift-01-truck-arid", 5001, e, "normal", t, ground_style=arid),
+        _spec("shift-02-truck-snow-pulse", 5002, e, "pulse", t, ground_style=snow),
+        _spec("shift-03-cyclist-arid-clouds", 5003, e, "clouds", cy, ground_style=arid, altitude_m=20.0),
+        _spec("shift-04-cyclist-snow-gray", 5004, e, "normal", cy, modality=g, ground_style=snow,
+              altitude_m=20.0),
+        _spec("shift-05-truck-clouds-gray", 5005, e, "clouds", t, modality=g, ground_style=farm,
+              ego_motion=_DRIFT),
+        _spec("shift-06-cyclist-pulse-lap", 5006, e, "pulse", cy, ground_style=farm, altitude_m=20.0,
+              trajectory=TrajectorySpec(TrajectoryKind.ELLIPSE)),
+        _spec("shift-07-truck-arid-pulse-fwd", 5007, e, "pulse", t, ground_style=arid, ego_motion=_FWD,
+              vibration=_VIB),
+        _spec("shift-08-ir-cyclist-arid", 5008, e, "normal", cy, modality=ir, ground_style=arid,
+              altitude_m=20.0),
+        _spec("shift-09-ir-truck-snow", 5009, e, "clouds", t, modality=ir, ground_style=snow),
+        _spec("shift-10-truck-snow-occ", 5010, e, "normal", t, ground_style=snow, occluders=True),
+        _spec("shift-11-cyclist-snow-clouds", 5011, e, "clouds", cy, ground_style=snow, altitude_m=20.0,
+              ego_motion=_DRIFT),
+        _spec("shift-12-truck-pulsefast", 5012, e, "pulse-fast", t, ground_style=farm),
+        _spec("shift-13-cyclist-arid-gray-vib", 5013, e, "normal", cy, modality=g, ground_style=arid,
+              altitude_m=20.0, vibration=_VIB),
+        _spec("shift-14-truck-arid-pulsedark", 5014, e, "pulse-dark", t, ground_style=arid),
+        _spec("shift-15-cyclist-cloudsdeep-gray", 5015, e, "clouds-deep", cy, modality=g,
+              ground_style=arid, altitude_m=20.0),
+        _spec("shift-16-ir-cyclist-snow", 5016, e, "normal", cy, modality=ir, ground_style=snow,
+              altitude_m=20.0),
+    ]
+
+
 _ELLIPSE = TrajectorySpec(TrajectoryKind.ELLIPSE)
 _JOG = TrajectorySpec(TrajectoryKind.ELLIPSE, speed_m_s=3.0)
 """A person jogging a lap: at walking speed the lap is too small to pass behind anything."""
@@ -229,6 +283,7 @@ SUITES: dict[str, Callable[[], list[SceneSpec]]] = {
     "hdr-val": _val,
     "hdr-check": _check,
     "hdr-train": _train,
+    "hdr-shift": _shift,
     "longterm-dev": _longterm_dev,
     "longterm-check": _longterm_check,
 }

@@ -14,7 +14,7 @@ This module is the public face of the world; the code lives in private modules: 
 
 from __future__ import annotations
 
-from sim._ground import GroundTexture, make_ground
+from sim._ground import GroundStyle, GroundTexture, make_ground
 from sim._procedural import to_gray
 from sim._sprites import (
     OccluderKind,
@@ -28,6 +28,7 @@ from sim._sprites import (
 from sim._trajectory import Trajectory, TrajectoryKind, make_trajectory, nominal_speed_m_s
 
 __all__ = [
+    "GroundStyle",
     "GroundTexture",
     "OccluderKind",
     "Placed",

@@ -187,8 +187,46 @@ def _cmd_eval_enhance(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_loss(args: argparse.Namespace) -> int:
+    import torch
+
+    from flightsvc.io.sequence import discover_sequences
+    from flightsvc.lab.loss_moment import CAUSES, plot_loss, report, trace_run
+    from flightsvc.trackers import make_tracker
+
+    torch.set_num_threads(1)
+    out = Path(args.out) if args.out else None
+    counts: dict[str, dict[str, int]] = {}
+    rows: list[dict[str, object]] = []
+    print(f"{'sequence':<24} {'tracker':<28} {'lost at':>8} {'cause':<7} {'size':>5} {'aspect':>6} "
+          f"{'coast':>5} {'err-10':>6}")
+    for seq in discover_sequences(args.seq_dirs):
+        for name in args.tracker or [DEFAULT_TRACKER]:
+            trace = trace_run(seq, make_tracker(name), name)
+            loss = report(trace)
+            where = f"{loss.frame}/{len(seq)}" if loss.frame is not None else "-"
+            print(f"{seq.name:<24} {name:<28} {where:>8} {loss.cause or 'held':<7} {loss.size_ratio:5.2f} "
+                  f"{loss.aspect_ratio:6.2f} {loss.coast_fraction:5.2f} {loss.centre_error_before:6.1f}")
+            tally = counts.setdefault(name, dict.fromkeys((*CAUSES, "held"), 0))
+            tally[loss.cause or "held"] += 1
+            rows.append({"sequence": seq.name, "tracker": name, "frame": loss.frame, "frames": len(seq),
+                         "cause": loss.cause, "size_ratio": loss.size_ratio,
+                         "aspect_ratio": loss.aspect_ratio, "coast_fraction": loss.coast_fraction,
+                         "centre_error_before": loss.centre_error_before})
+            if out is not None:
+                plot_loss(seq, trace, loss, out / name / f"{seq.name}.png")
+    for name, tally in counts.items():
+        print(f"{name}: " + ", ".join(f"{c} {n}" for c, n in tally.items()))
+    if out is not None:
+        print(f"pictures → {out}/<tracker>/<sequence>.png")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "causes": counts}, indent=2) + "\n",
+                                   encoding="utf-8")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
-    """Adds the ``eval`` and ``eval-enhance`` commands to the top-level subparsers."""
+    """Adds the ``eval``, ``eval-loss`` and ``eval-enhance`` commands to the top-level subparsers."""
     ev = sub.add_parser("eval", help="run trackers over sequences and print OTB/Anti-UAV metrics")
     ev.add_argument("seq_dirs", nargs="+", metavar="SEQ_DIR",
                     help="sequence dirs/videos in any supported layout, or parents holding many")
@@ -196,7 +234,8 @@ def add_parser(sub: Any) -> None:
                     help=f"tracker to run (repeatable; default {DEFAULT_TRACKER}): fusion, fusion-star, "
                          "csrt, kcf, frames, events, or a *-random variant (the fusion ones inside the "
                          "long-term layer); NAME:group.key=value,... sets options of the groups dcf, "
-                         "net, fusion, box, longterm, e.g. fusion:dcf.interp=0.02,longterm.enabled=false "
+                         "net, fusion, scale, box, enhance, longterm, e.g. "
+                         "fusion:dcf.interp=0.02,longterm.enabled=false "
                          "(`flightsvc config show --tracker NAME` lists them all)")
     ev.add_argument("--enhance", choices=["off", "classical", "unet"],
                     help="search-region enhancement (seed A) for every fusion tracker that does not set "
@@ -209,6 +248,15 @@ def add_parser(sub: Any) -> None:
                     help="intra-op threads for torch and OpenCV (default 1, one core as on the aircraft)")
     ev.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(func=_cmd_eval)
+    el = sub.add_parser("eval-loss", help="where and why a tracker loses the target: the moment of loss, "
+                                          "its cause (window, scale, coast, jump, drift) and a picture")
+    el.add_argument("seq_dirs", nargs="+", metavar="SEQ_DIR", help="sequences with ground truth")
+    el.add_argument("--tracker", action="append", type=tracker_spec, metavar="TRACKER",
+                    help=f"tracker to run (repeatable; default {DEFAULT_TRACKER}), as for eval")
+    el.add_argument("--out", help="write DIR/<tracker>/<sequence>.png: frames before and at the loss, "
+                                  "the response map, IoU / size / PSR over time")
+    el.add_argument("--json", help="write the table as JSON")
+    el.set_defaults(func=_cmd_eval_loss)
     eq = sub.add_parser("eval-enhance", help="image quality of the search-region enhancement against the "
                                              "simulator's well-exposed rendering (PSNR, SSIM, worst frames)")
     eq.add_argument("--suite", default="hdr-dev", help="simulated suite to render (default hdr-dev)")

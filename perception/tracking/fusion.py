@@ -99,6 +99,7 @@ from perception.tracking.fusion_config import FusionConfig, OptionError, Range, 
 from perception.tracking.fusion_net import FusionNet, NetConfig, frame_to_input
 from perception.tracking.fusion_response import branch_response, select_branch
 from perception.tracking.fusion_state import Branch, BranchModel, Confidence, FusionState, Window
+from perception.tracking.scale_filter import SizeFilters
 from perception.types import BoxPx, Modality, Observation, TrackResult, TrackState
 
 _Pending = tuple[dict[Branch, torch.Tensor], int, tuple[float, float], dict[Branch, float]]
@@ -168,7 +169,13 @@ class FusionTracker:
         # Search levels (x factor, y factor): the scale pyramid, then the two aspect levels.
         self._levels = [(float(s), float(s)) for s in cfg.scale_step ** k]
         self._penalties = [float(p) for p in cfg.scale_penalty ** np.abs(k)]
-        if cfg.aspect_step > 1.0:
+        self._sizes: SizeFilters | None = None
+        if cfg.scale_method == "filter":  # the filter sets the size: the DCF searches one window
+            self._levels, self._penalties = [(1.0, 1.0)], [1.0]
+            self._sizes = SizeFilters(cfg.scale_levels, cfg.scale_ratio, cfg.scale_aspect_levels,
+                                      cfg.scale_aspect_ratio, lr=cfg.scale_lr,
+                                      min_margin=cfg.scale_min_margin)
+        elif cfg.aspect_step > 1.0:
             a = math.sqrt(cfg.aspect_step)
             self._levels += [(a, 1.0 / a), (1.0 / a, a)]
             self._penalties += [cfg.scale_penalty] * 2
@@ -179,6 +186,9 @@ class FusionTracker:
         on a step without input)."""
         self.defer_learning = False
         """Keep each update's model update pending until :meth:`settle` (module docstring)."""
+        self.last_response: npt.NDArray[np.float32] | None = None
+        """The last update's response map at its chosen level (feature cells, peak = the move;
+        for diagnosis, e.g. ``flightsvc eval-loss``), ``None`` before one."""
         self._pending: _Pending | None = None
 
     def __repr__(self) -> str:
@@ -222,8 +232,10 @@ class FusionTracker:
     def _scale_ids(self, st: FusionState) -> list[int]:
         """Which pyramid levels this step searches (the scale schedule, module docstring)."""
         cfg = self.config
-        centre = cfg.num_scales // 2
         n = len(self._levels)
+        if n == 1:  # the scale filter sets the size
+            return [0]
+        centre = cfg.num_scales // 2
         if st.low_conf or (cfg.scale_schedule == "full" and st.steps % cfg.scale_interval == 0):
             return list(range(n))
         if cfg.scale_schedule == "alternate" and n > 1 and st.steps % cfg.scale_interval == 0:
@@ -287,6 +299,14 @@ class FusionTracker:
             if b in spectra:
                 st.remember(b, value)
 
+    @property
+    def search_window(self) -> Window | None:
+        """The window ``(x0, y0, w, h)`` the next update searches at the unchanged size (image
+        pixels), ``None`` before :meth:`initialize`."""
+        if self._state is None:
+            return None
+        return self._windows(self._state, [(1.0, 1.0)])[0]
+
     # ------------------------------------------------------------------ long-term hooks
     def reposition(self, box: BoxPx) -> None:
         """Search around ``box`` (pixels; a *reported* box, e.g. the last one moved by the camera
@@ -331,6 +351,8 @@ class FusionTracker:
         with torch.inference_mode():
             spectra = self._features(image, events, self._windows(st, [(1.0, 1.0)]))
             self._learn(st, spectra, 0, (0.0, 0.0), 1.0)
+        if self._sizes is not None:
+            self._sizes.initialize(image, events, (st.cx, st.cy, st.w, st.h))
         if self.box_net is not None and image is not None:
             st.template = box_crop(image, box, self.box_net.config)
         self._state = st
@@ -354,13 +376,14 @@ class FusionTracker:
             spectra = self._features(image, events, windows)
             branch = select_branch(spectra, st.models, cfg.fusion)
             if branch is None:  # no model yet for the inputs present (e.g. no events at init)
-                self._learn(st, spectra, scale_ids.index(cfg.num_scales // 2), (0.0, 0.0), 1.0)
+                self._learn(st, spectra, scale_ids.index(self._levels.index((1.0, 1.0))), (0.0, 0.0), 1.0)
                 return self._coast(obs, st)
             resp, unsure, peaks = branch_response(spectra, st, branch, cfg, self._feat)
             best_vals = resp.flatten(1).amax(dim=1)
             pen = torch.tensor([self._penalties[i] for i in scale_ids], dtype=best_vals.dtype)
             best = int(torch.argmax(best_vals * pen).item())
             peak = response_peak(resp[best])
+            self.last_response = resp[best].numpy()
             psr = peak_to_sidelobe(resp[best], peak)
             self.confidence = Confidence(peak=peak.value, psr=psr)
             st.steps += 1
@@ -375,8 +398,12 @@ class FusionTracker:
             img_w, img_h = _image_size(image, events)
             st.cx = min(max(st.cx, 0.0), float(img_w))
             st.cy = min(max(st.cy, 0.0), float(img_h))
-            st.w = min(max(st.w * levels[best][0], st.min_wh[0]), st.max_wh[0])
-            st.h = min(max(st.h * levels[best][1], st.min_wh[1]), st.max_wh[1])
+            if self._sizes is not None:
+                fx, fy = self._sizes.update(image, events, (st.cx, st.cy, st.w, st.h))
+            else:
+                fx, fy = levels[best]
+            st.w = min(max(st.w * fx, st.min_wh[0]), st.max_wh[0])
+            st.h = min(max(st.h * fy, st.min_wh[1]), st.max_wh[1])
             # The crop at the chosen scale is the new window, so its features are at the new scale.
             sure = {k: v for k, v in spectra.items() if not unsure or k not in {*unsure, "fused"}}
             if "frames" in sure or "events" in sure:

@@ -134,7 +134,8 @@ def _odd(name: str, value: Any) -> None:
         raise OptionError(name, f"{name}={value} must be odd (symmetric pyramid)")
 
 
-_RULES: dict[str, _Check] = {"crop_px": _multiple_of_8, "num_scales": _odd}
+_RULES: dict[str, _Check] = {"crop_px": _multiple_of_8, "num_scales": _odd, "scale_levels": _odd,
+                             "scale_aspect_levels": _odd}
 """Rules of one field beyond its range."""
 
 
@@ -281,6 +282,25 @@ class FusionConfig:
     0.6-0.95; the Anti-UAV drones 0.5-0.8); one that does not barely reacts (OTB Crossing, a
     street-level pedestrian the net never saw: median 0.21, and without the probe its box widened
     to log aspect +0.7 against the truth's +0.2, AUC 0.65 → 0.58)."""
+    scale_method: Literal["pyramid", "filter"] = "pyramid"
+    """How the box size is estimated. ``pyramid``: the DCF searches ``num_scales`` window sizes
+    through the net (DCFNet). ``filter``: a DSST-style 1-D correlation filter over
+    ``scale_levels`` sizes on HOG-like features of the image (frames, or an event-count image on
+    events-only input; :mod:`perception.tracking.scale_filter`) sets the size after each
+    confident translation step, and the DCF searches one window."""
+    scale_levels: Annotated[int, Range(3, 65)] = 33
+    """Levels of the scale filter (odd; DSST's 33)."""
+    scale_ratio: Annotated[float, Range(1.0, 1.5, lo_open=True)] = 1.02
+    """Size ratio between neighbouring levels of the scale filter (DSST's 1.02)."""
+    scale_lr: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.025
+    """Learning rate of the scale filter (DSST's 0.025)."""
+    scale_aspect_levels: Annotated[int, Range(1, 65)] = 1
+    """Levels of a second 1-D filter over the aspect ratio at constant area (odd; 1: off)."""
+    scale_aspect_ratio: Annotated[float, Range(1.0, 1.5, lo_open=True)] = 1.04
+    """Aspect ratio ``w/h`` between neighbouring levels of the aspect filter."""
+    scale_min_margin: Annotated[float, Range(0.0, 1.0)] = 0.0
+    """Evidence needed to change the size or aspect: the filter's peak must exceed its response at
+    the unchanged size by this fraction of the peak (0: always follow the peak, as DSST)."""
     num_bins: Annotated[int, Range(1, 64)] = DEFAULT_NUM_BINS
     """Time bins of the event voxel (ED-DCFNet eq. 1, B); must match the net's."""
     seed: Annotated[int, Range(0, 2**63 - 1)] = 0
@@ -314,6 +334,8 @@ OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
     "fusion": ("frame_weight", "fusion", "ir_events", "update_ratio"),
     "box": ("box_refine", "box_rate", "box_max_step", "box_max_shift", "box_centre_authority",
             "box_authority", "box_aspect_authority", "box_aspect_probe", "box_aspect_gain"),
+    "scale": ("scale_method", "scale_levels", "scale_ratio", "scale_lr", "scale_aspect_levels",
+              "scale_aspect_ratio", "scale_min_margin"),
     "enhance": ("enhance_method", "enhance_keypoints", "enhance_low_visibility", "enhance_window"),
 })
 """Group → the :class:`FusionConfig` fields set through it (every field but ``mode``, which the
@@ -321,7 +343,8 @@ tracker's name sets, in exactly one group): ``dcf`` the correlation filter (crop
 learning rate, scale and aspect search, the COASTING gates), ``net`` the feature net (voxel bins,
 seed of the random init), ``fusion`` how the branches combine (eq. 18 weight, feature or response
 fusion, events next to thermal IR, the per-branch update gate of response fusion), ``box`` the box
-net's refinement, ``enhance`` the search-region enhancement in front of the tracker (seed A; the
+net's refinement, ``scale`` the size estimate (the DCF's pyramid or a DSST-style scale filter),
+``enhance`` the search-region enhancement in front of the tracker (seed A; the
 registry wraps the tracker). A field's name in its group drops the group's prefix (:func:`group_name`:
 ``box_refine`` → ``box.refine``)."""
 

@@ -46,7 +46,8 @@ _TODAY_BASE = {
     "box_centre_authority": 0.2, "box_authority": 0.1, "box_aspect_authority": 0.5,
     "box_aspect_probe": 0.2, "box_aspect_gain": 0.3, "num_bins": 5, "seed": 0,
     "enhance_method": "off", "enhance_keypoints": "events", "enhance_low_visibility": 0.5,
-    "enhance_window": 7,
+    "enhance_window": 7, "scale_method": "pyramid", "scale_levels": 33, "scale_ratio": 1.02,
+    "scale_lr": 0.025, "scale_aspect_levels": 1, "scale_aspect_ratio": 1.04, "scale_min_margin": 0.0,
 }
 _FEATURES = {"fusion": "features"}
 TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {
@@ -97,7 +98,7 @@ def test_presets_are_todays_trackers() -> None:
 def test_every_fusion_field_is_in_one_group() -> None:
     fields = [f for group in OPTION_GROUPS.values() for f in group]
     assert sorted(fields) == sorted(set(get_type_hints(FusionConfig)) - {"mode"})
-    assert GROUPS == ("dcf", "net", "fusion", "box", "enhance", "longterm")
+    assert GROUPS == ("dcf", "net", "fusion", "box", "scale", "enhance", "longterm")
     names = effective_tracker_options("fusion")
     assert list(names) == list(GROUPS)
     assert "refine" in names["box"] and "box_refine" not in names["box"]  # the group's prefix dropped

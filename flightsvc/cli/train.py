@@ -88,10 +88,16 @@ def _cmd_train_boxnet(args: argparse.Namespace) -> int:
     from flightsvc.lab.train import write_weights
     from flightsvc.lab.train_box import BoxTrainConfig, train_box_net
 
-    cfg = BoxTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
-                         max_sequences=args.max_sequences, workers=args.workers)
+    try:
+        cfg = BoxTrainConfig(steps=args.steps, seed=args.seed, seed_sets=args.seed_sets,
+                             max_sequences=args.max_sequences, workers=args.workers,
+                             real=tuple(args.real or ()), real_fraction=args.real_fraction)
+    except ValueError as exc:
+        raise SystemExit(f"flightsvc train boxnet: {exc}") from None
     command = (f"flightsvc train boxnet --steps {args.steps} --seed {args.seed} --seed-sets {args.seed_sets}"
                + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
+               + "".join(f" --real {d}" for d in cfg.real)
+               + (f" --real-fraction {cfg.real_fraction}" if cfg.real else "")
                + f" --out {args.out}")
     t0 = time.perf_counter()
     net, prov = train_box_net(cfg, command=command,
@@ -213,6 +219,13 @@ def add_parser(sub: Any) -> None:
                             "depend on it)")
     t_box.add_argument("--out", default=f"perception/tracking/weights/{_shipped_box_weights_name()}",
                        help="weights file to write (default: the shipped file)")
+    t_box.add_argument("--real", action="append", metavar="DIR",
+                       help="labelled real sequences to train on as well (repeatable; e.g. "
+                            "../shared/data/real/train; evaluation-only folders are refused)")
+    t_box.add_argument("--real-fraction", dest="real_fraction", type=float,
+                       default=box_defaults.real_fraction,
+                       help="share of each batch from the real sequences "
+                            f"(default {box_defaults.real_fraction})")
     t_box.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     t_box.set_defaults(func=_cmd_train_boxnet)
     ver = _verifier_train_defaults()

@@ -27,6 +27,13 @@ Data (training seeds only; frames, no events):
 3. Crops: ``cv2.warpAffine`` with :func:`perception.events._voxel.patch_affine`, the tracker's
    map, window = box x ``BoxNetConfig.context``.
 
+Real video (``real``, e.g. ``../shared/data/real/train``): labelled real sequences join the
+training data (never the validation set): ``real_fraction`` of every batch is sampled from them
+the same way (frames made gray, the annotated boxes as the truth), the rest from the simulator.
+The simulator alone taught the net boxes that fit simulated targets and hurt on real footage
+(session 12: real check split 0.482 → 0.437 with the net). Folders of the evaluation-only real
+data (``check``, ``antiuav``, ``otb_crossing``) are refused.
+
 Training: Adam, one-cycle learning rate to ``lr_max`` over ``steps``, smooth-L1 (β 0.05) on all
 four outputs, batch ``batch_size``, one torch thread, everything seeded from ``seed`` (sampling
 ``default_rng([seed, 3])``, validation ``default_rng([seed, 4])``, init ``BoxNet(seed=seed)``).
@@ -55,6 +62,8 @@ __all__ = [
     "BoxTrainConfig",
     "box_train_specs",
     "fit_box_net",
+    "load_real_box_sequences",
+    "refuse_evaluation_only",
     "render_box_sequences",
     "sample_box_batch",
     "train_box_net",
@@ -82,8 +91,16 @@ class BoxTrainConfig:
     seed: int = 0
     workers: int = 2
     """Processes rendering the sequences (the result does not depend on it)."""
+    real: tuple[str, ...] = ()
+    """Directories of labelled real sequences to train on as well (module docstring)."""
+    real_fraction: float = 0.3
+    """Share of each batch drawn from the real sequences (when ``real`` is given)."""
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.real_fraction <= 1.0:
+            raise ValueError(f"real_fraction must be in [0, 1], got {self.real_fraction}")
+        for d in self.real:
+            refuse_evaluation_only(d)
         if self.seed_sets < 2:
             raise ValueError(f"seed_sets must be >= 2 (one is held out for validation), got {self.seed_sets}")
         if self.steps < 1 or self.batch_size < 1 or self.workers < 1 or self.val_samples < 1:
@@ -137,6 +154,38 @@ def render_box_sequences(specs: Sequence[SceneSpec], config: BoxTrainConfig,
             out.append(seq)
             if progress is not None:
                 progress(f"{spec.name}: {seq.usable.size} usable frames")
+    return out
+
+
+EVALUATION_ONLY = ("check", "antiuav", "otb_crossing")
+"""Folder names of ``../shared/data/real`` that are only ever evaluated on."""
+
+
+def refuse_evaluation_only(path: str) -> None:
+    """``ValueError`` when ``path`` lies in an evaluation-only folder of the real data."""
+    from pathlib import Path
+
+    hit = [part for part in Path(path).resolve().parts if part in EVALUATION_ONLY]
+    if hit:
+        raise ValueError(f"{path}: {hit[0]!r} is evaluation-only real data; "
+                         "train on ../shared/data/real/train")
+
+
+def load_real_box_sequences(dirs: Sequence[str], min_box_px: float) -> dict[str, BoxSequence]:
+    """The labelled real sequences under ``dirs`` (frames-only folders are skipped) by name, as
+    gray :class:`BoxSequence` s: every frame with a box of at least ``min_box_px`` is usable."""
+    import cv2
+
+    from flightsvc.io.sequence import discover_sequences
+
+    out: dict[str, BoxSequence] = {}
+    for seq in discover_sequences(dirs):
+        frames = np.stack([f.image if f.image.ndim == 2 else cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+                           for f in seq.frames()]).astype(np.uint8, copy=False)
+        boxes = np.asarray(seq.groundtruth, dtype=np.float64)
+        ok = ~np.isnan(boxes).any(axis=1) & np.asarray(seq.visible, dtype=bool)
+        ok &= (boxes[:, 2] >= min_box_px) & (boxes[:, 3] >= min_box_px)
+        out[seq.name] = BoxSequence(frames, boxes, np.flatnonzero(ok))
     return out
 
 
@@ -196,7 +245,7 @@ def sample_box_batch(
 
 def fit_box_net(
     train: Sequence[BoxSequence], val: Sequence[BoxSequence], config: BoxTrainConfig,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None, real: Sequence[BoxSequence] = (),
 ) -> tuple[Any, dict[str, Any]]:
     """Train a :class:`~perception.tracking.box_net.BoxNet` on ``train`` (module docstring,
     "Training"); returns the net (eval mode) and facts for the provenance: the validation error on
@@ -222,9 +271,13 @@ def fit_box_net(
             err = (net(val_x) - val_y).abs().mean(dim=0)
         return [round(float(e), 4) for e in err]
 
+    n_real = round(config.batch_size * config.real_fraction) if real else 0
     t0 = time.monotonic()
     for step in range(config.steps):
-        x, y = sample_box_batch(train, config.batch_size, rng, config, net.config)
+        x, y = sample_box_batch(train, config.batch_size - n_real, rng, config, net.config)
+        if n_real:
+            xr, yr = sample_box_batch(real, n_real, rng, config, net.config)
+            x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
         loss = loss_fn(net(box_input(x[:, 0], x[:, 1])), torch.from_numpy(y))
         opt.zero_grad()
         loss.backward()
@@ -263,7 +316,9 @@ def train_box_net(
     specs = box_train_specs(config)
     seqs = render_box_sequences(specs, config, progress=progress)
     n_val = len(specs) // config.seed_sets
-    net, facts = fit_box_net(seqs[:-n_val], seqs[-n_val:], config, progress=progress)
+    real = load_real_box_sequences(config.real, config.min_box_px) if config.real else {}
+    net, facts = fit_box_net(seqs[:-n_val], seqs[-n_val:], config, progress=progress,
+                             real=list(real.values()))
     provenance = {
         "command": command,
         "seed": config.seed,
@@ -271,6 +326,7 @@ def train_box_net(
         "seed_sets": config.seed_sets,
         "sequences": [sp.name for sp in specs],
         "validation_sequences": [sp.name for sp in specs[-n_val:]],
+        "real_sequences": {name: int(r.usable.size) for name, r in real.items()},
         "git_commit": _git_commit(),
         "created_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "torch": torch.__version__,

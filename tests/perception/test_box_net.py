@@ -11,12 +11,14 @@ import pytest
 import torch
 
 from flightsvc.cli import main
+from flightsvc.io.sequence import write_sequence
 from flightsvc.lab.train import read_weights
 from flightsvc.lab.train_box import (
     BoxSequence,
     BoxTrainConfig,
     box_train_specs,
     fit_box_net,
+    load_real_box_sequences,
     sample_box_batch,
 )
 from flightsvc.trackers import make_tracker, shipped_box_net
@@ -189,6 +191,38 @@ def test_cli_train_boxnet_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert len(prov["sequences"]) == 2 and len(prov["validation_sequences"]) == 1
     with pytest.raises(WeightsError):
         read_weights(out)  # the feature-net reader refuses it
+
+
+def test_real_sequences_load_gray_with_their_boxes_and_evaluation_data_is_refused(tmp_path: Path) -> None:
+    blob = _blob_sequence(7, n=12)
+    colour = [np.repeat(f[..., None], 3, axis=2) for f in blob.frames]
+    gt = blob.boxes.copy()
+    gt[3] = np.nan  # an unannotated frame is not usable
+    write_sequence(tmp_path / "train" / "clip", name="clip", frames=colour,
+                   timestamps_us=np.arange(12, dtype=np.int64) * 33_333, modality=Modality.RGB, fps=30.0,
+                   groundtruth=gt)
+    real = load_real_box_sequences([str(tmp_path / "train")], min_box_px=3.0)
+    assert list(real) == ["clip"]
+    seq = real["clip"]
+    assert seq.frames.shape == (12, 120, 160) and seq.frames.dtype == np.uint8
+    np.testing.assert_array_equal(seq.frames[0], blob.frames[0])  # gray of a gray-in-colour frame
+    assert 3 not in seq.usable.tolist() and seq.usable.size == 11
+    for folder in ("check", "antiuav", "otb_crossing"):
+        with pytest.raises(ValueError, match="evaluation-only"):
+            BoxTrainConfig(real=(str(tmp_path / folder / "x"),))
+    with pytest.raises(ValueError, match="real_fraction"):
+        BoxTrainConfig(real_fraction=1.5)
+
+
+def test_fit_mixes_the_real_sequences_into_every_batch() -> None:
+    """With ``real`` given, ``real_fraction`` of each batch comes from it: a run whose simulated
+    data is empty of information (constant frames) still learns the blobs from the real share."""
+    cfg = BoxTrainConfig(steps=250, batch_size=32, val_samples=256, real_fraction=0.5)
+    flat = BoxSequence(np.full((40, 120, 160), 40, np.uint8), _blob_sequence(0).boxes, np.arange(40))
+    val = [_blob_sequence(s) for s in (10, 11)]
+    _, alone = fit_box_net([flat], val, cfg)
+    _, mixed = fit_box_net([flat], val, cfg, real=[_blob_sequence(s) for s in range(6)])
+    assert mixed["validation_abs_error"]["log_w"] < 0.8 * alone["validation_abs_error"]["log_w"]
 
 
 def test_cli_train_boxnet_needs_a_held_out_seed_set(capsys: pytest.CaptureFixture[str]) -> None:

@@ -124,9 +124,11 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
         for name in trackers[1:]:
             d = paired_difference([sc.auc for sc in per_tracker[ref]], [sc.auc for sc in per_tracker[name]])
             paired.append({"tracker": name, "reference": ref, "metric": "auc", "mean": d.mean,
-                           "se": d.se, "n": d.n, "better": d.better, "worse": d.worse})
+                           "se": d.se, "n": d.n, "better": d.better, "worse": d.worse,
+                           "ci95_bootstrap": list(d.ci95)})
             print(f"AUC {name} - {ref}: {d.mean:+.3f} ± {d.se:.3f} (standard error over {d.n} "
-                  f"sequences; better on {d.better}, worse on {d.worse})")
+                  f"sequences; bootstrap 95 % [{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]; "
+                  f"better on {d.better}, worse on {d.worse})")
         best = best_of({t: [sc.auc for sc in per_tracker[t]] for t in trackers})
         best_json = {"metric": "auc", "mean": best.mean, "wins": best.wins}
         wins = ", ".join(f"{t} {n}" for t, n in best.wins.items())

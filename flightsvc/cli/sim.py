@@ -54,7 +54,8 @@ def _cmd_sim_preview(args: argparse.Namespace) -> int:
     return 0
 
 
-SUITE_NAMES = ("smoke", "hdr-dev", "hdr-val", "hdr-check", "hdr-train", "longterm-dev", "longterm-check")
+SUITE_NAMES = ("smoke", "hdr-dev", "hdr-val", "hdr-check", "hdr-shift", "hdr-train", "longterm-dev",
+               "longterm-check")
 """The named suites, for the help text (``sim.suite_names()`` is the source; a test keeps them equal;
 importing ``sim`` here would slow every command's start)."""
 

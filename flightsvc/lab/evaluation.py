@@ -44,6 +44,7 @@ __all__ = [
     "PairedDifference",
     "SequenceRun",
     "best_of",
+    "bootstrap_ci",
     "mean_curves",
     "paired_difference",
     "run_tracker",
@@ -126,14 +127,33 @@ class PairedDifference:
     n: int
     better: int
     worse: int
+    ci95: tuple[float, float] = (float("nan"), float("nan"))
+    """Percentile bootstrap 95 % interval of the mean difference (sequences resampled with
+    replacement, 10,000 times, seeded); NaN with fewer than two pairs."""
+
+
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def bootstrap_ci(d: npt.NDArray[np.float64], resamples: int = BOOTSTRAP_RESAMPLES,
+                 seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap 95 % interval of ``d.mean()`` (seeded: the same scores give the same
+    interval); NaN for fewer than two values."""
+    if d.size < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def paired_difference(a: SequenceABC[float], b: SequenceABC[float]) -> PairedDifference:
     """How much ``b`` beats ``a`` on the same sequences, with its sampling noise.
 
     A few sequences with 4-8 px targets swing by +-0.3 AUC between nearly identical trackers, so a
-    difference of means is only worth reading next to its standard error. Sequences where either
-    score is NaN are left out; fewer than two pairs give a NaN standard error.
+    difference of means is only worth reading next to its standard error and its bootstrap
+    interval (:func:`bootstrap_ci`). Sequences where either score is NaN are left out; fewer than
+    two pairs give a NaN standard error and interval.
     """
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if x.shape != y.shape or x.ndim != 1:
@@ -142,7 +162,7 @@ def paired_difference(a: SequenceABC[float], b: SequenceABC[float]) -> PairedDif
     n = int(d.size)
     mean = float(d.mean()) if n else float("nan")
     se = float(d.std(ddof=1) / np.sqrt(n)) if n >= 2 else float("nan")
-    return PairedDifference(mean, se, n, int((d > 0).sum()), int((d < 0).sum()))
+    return PairedDifference(mean, se, n, int((d > 0).sum()), int((d < 0).sum()), bootstrap_ci(d))
 
 
 @dataclass(frozen=True, slots=True)

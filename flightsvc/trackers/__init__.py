@@ -133,13 +133,19 @@ def _fusion_preset(mode: TrackerMode, *, trained: bool, **settings: object) -> T
     return TrackerPreset(mode=mode, trained=trained, settings=types.MappingProxyType(settings))
 
 
+_BOX = types.MappingProxyType({"box_refine": False})
+"""The trained presets report the DCF's box: the box net (trained on the simulator) lowers success
+on real video (session 12: real check split -0.046 +- 0.013, lower on 6 of 6; real train split
+-0.085 +- 0.029), while it raises it on simulated targets it never saw (hdr-shift +0.069 +-
+0.020); issue 15 keeps it only if it raises both. ``box.refine=true`` brings it back."""
+
 PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
     "csrt": TrackerPreset(opencv="csrt"),
     "kcf": TrackerPreset(opencv="kcf"),
-    "fusion": _fusion_preset("combined", trained=True, fusion="responses"),
-    "fusion-star": _fusion_preset("combined*", trained=True),
-    "frames": _fusion_preset("frames", trained=True),
-    "events": _fusion_preset("events", trained=True),
+    "fusion": _fusion_preset("combined", trained=True, fusion="responses", **_BOX),
+    "fusion-star": _fusion_preset("combined*", trained=True, **_BOX),
+    "frames": _fusion_preset("frames", trained=True, **_BOX),
+    "events": _fusion_preset("events", trained=True, **_BOX),
     "fusion-random": _fusion_preset("combined", trained=False, fusion="responses"),
     "fusion-star-random": _fusion_preset("combined*", trained=False),
     "frames-random": _fusion_preset("frames", trained=False),

@@ -74,6 +74,8 @@ def test_eval_writes_predictions_and_json(smoke_suite: Path, tmp_path: Path,
     diffs = [auc[(s, "kcf")] - auc[(s, "csrt")] for s in sorted(seq_names)]
     assert (pair["tracker"], pair["reference"], pair["n"]) == ("kcf", "csrt", 2)
     assert pair["mean"] == pytest.approx(np.mean(diffs))
+    lo, hi = pair["ci95_bootstrap"]
+    assert min(diffs) - 1e-12 <= lo <= pair["mean"] <= hi <= max(diffs) + 1e-12
     assert f"AUC kcf - csrt: {pair['mean']:+.3f}" in table
     # the hindsight best of the two, per sequence
     best = json.loads(js.read_text())["best_of"]

@@ -416,10 +416,10 @@ def test_dump_shows_the_effective_tracker_options() -> None:
     assert "# effective options of tracker 'frames'" in shown
     commented = [line.removeprefix("#   ") for line in shown.splitlines() if line.startswith("#   ")]
     effective = "\n".join(commented)
-    for table in ("dcf", "net", "fusion", "box", "longterm"):
+    for table in ("dcf", "net", "fusion", "box", "scale", "longterm"):
         assert f"[tracker.options.{table}]" in commented
     assert "interp = 0.02" in commented and 'fusion = "features"' in commented and "crop_px = 64" in commented
-    assert "refine = true" in commented and "enabled = false" in commented and "patience = 5" in commented
+    assert "refine = false" in commented and "enabled = false" in commented and "patience = 5" in commented
     # the commented block is a valid config, the effective one
     uncommented = parse_config("[tracker]\nname = 'frames'\n" + effective)
     assert make_tracker(uncommented.tracker.spec).config == make_tracker(cfg.tracker.spec).config  # type: ignore[attr-defined]

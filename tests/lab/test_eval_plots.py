@@ -82,10 +82,23 @@ def test_paired_difference_mean_se_and_counts() -> None:
     assert (d.n, d.better, d.worse) == (3, 2, 1)  # the NaN pair is left out
     assert d.mean == pytest.approx(diffs.mean())
     assert d.se == pytest.approx(diffs.std(ddof=1) / np.sqrt(3))
+    lo, hi = d.ci95
+    assert diffs.min() - 1e-12 <= lo < d.mean < hi <= diffs.max() + 1e-12  # an interval around the mean
+    assert paired_difference([0.5, 0.2, 0.4, float("nan")], [0.6, 0.1, 0.7, 0.9]).ci95 == d.ci95  # seeded
     one = paired_difference([0.5], [0.7])
-    assert one.mean == pytest.approx(0.2) and np.isnan(one.se)
+    assert one.mean == pytest.approx(0.2) and np.isnan(one.se) and np.isnan(one.ci95).all()
     with pytest.raises(ValueError, match="equal-length"):
         paired_difference([0.1, 0.2], [0.3])
+
+
+def test_bootstrap_interval_narrows_with_more_sequences_and_covers_a_known_shift() -> None:
+    from flightsvc.lab.evaluation import bootstrap_ci
+
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(0.05, 0.1, 8), rng.normal(0.05, 0.1, 200)
+    (a, b), (c, e) = bootstrap_ci(small), bootstrap_ci(large)
+    assert b - a > e - c
+    assert c < 0.05 < e and a < small.mean() < b
 
 
 def test_best_of_takes_the_per_sequence_maximum() -> None:

@@ -366,13 +366,16 @@ def test_trained_box_net_recentres_an_offset_box(blob_net: BoxNet) -> None:
     assert end < 0.5 * start
 
 
-def test_registry_gives_the_frame_trackers_the_box_net() -> None:
+def test_registry_gives_the_frame_trackers_the_box_net_when_asked() -> None:
+    """Off by default since session 12 (``box.refine=true`` turns it on)."""
     if shipped_box_net() is None:
         pytest.skip("no shipped box net")
     off = ":longterm.enabled=false"  # the fusion tracker alone, not inside the long-term layer
+    on = off + ",box.refine=true"
     for name in ("fusion", "frames", "fusion-star"):
-        assert make_tracker(name + off).box_net is not None  # type: ignore[attr-defined]
-    assert make_tracker("events" + off).box_net is None  # type: ignore[attr-defined]  (it reads no frames)
+        assert make_tracker(name + off).box_net is None  # type: ignore[attr-defined]
+        assert make_tracker(name + on).box_net is not None  # type: ignore[attr-defined]
+    assert make_tracker("events" + on).box_net is None  # type: ignore[attr-defined]  (it reads no frames)
     assert FusionTracker(FusionConfig(mode="events"), box_net=BoxNet()).box_net is None
     assert make_tracker("fusion-random" + off).box_net is None  # type: ignore[attr-defined]
     assert make_tracker("fusion:box.refine=false" + off.replace(":", ",")).box_net is None  # type: ignore[attr-defined]

@@ -57,9 +57,13 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
 
     from flightsvc.lab.train import TrainConfig, train_tracker
 
-    cfg = dataclasses.replace(
-        TrainConfig(), feature_window=args.feature_window, search_centre=args.search_centre,
-        train_branches=args.train_branches, bias=args.bias)
+    try:
+        cfg = dataclasses.replace(
+            TrainConfig(), feature_window=args.feature_window, search_centre=args.search_centre,
+            train_branches=args.train_branches, bias=args.bias, real=tuple(args.real or ()),
+            sim=args.sim, init=args.init)
+    except ValueError as exc:
+        raise SystemExit(f"flightsvc train tracker: {exc}") from None
     if args.crop is not None:
         cfg = dataclasses.replace(cfg, crop_px=args.crop)
     if args.max_sequences is not None:
@@ -71,14 +75,16 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
                + (f" --max-sequences {args.max_sequences}" if args.max_sequences is not None else "")
                + (" --feature-window" if args.feature_window else " --no-feature-window")
                + f" --search-centre {args.search_centre} --train-branches {args.train_branches}"
-               + (" --bias" if args.bias else " --no-bias"))
+               + (" --bias" if args.bias else " --no-bias")
+               + "".join(f" --real {d}" for d in cfg.real) + ("" if cfg.sim else " --no-sim")
+               + (f" --init {cfg.init}" if cfg.init else ""))
     t0 = time.perf_counter()
     result = train_tracker(out, minutes=args.minutes, steps=args.steps, seed=args.seed, config=cfg,
                            command=command, show_progress=not args.quiet,
                            bank_cache=Path(args.bank_cache) if args.bank_cache else None)
     prov = result.provenance
     print(f"trained {prov['steps_done']} steps on {prov['triplets']} triplets "
-          f"({len(prov['data_sequences'])} {prov['data_suite']} sequences); loss "
+          f"({len(prov['data_sequences'])} sequences); loss "
           f"{prov['loss_first']:.3f} -> {prov['loss_last_window']:.3f}; "
           f"{time.perf_counter() - t0:.0f} s → {out} ({len(result.weights)} bytes)")
     return 0
@@ -193,10 +199,17 @@ def add_parser(sub: Any) -> None:
                        default=defaults.search_centre,
                        help="centre search crops where the template was (template, as UDT; default) "
                             "or on each frame's own box (own)")
-    t_trk.add_argument("--train-branches", dest="train_branches", choices=["all", "events"],
+    t_trk.add_argument("--train-branches", dest="train_branches", choices=["all", "events", "frames"],
                        default=defaults.train_branches,
                        help="train only the event branch, keeping the frame branch and decoder at the "
-                            "random init (events, default), or every branch (all)")
+                            "random init (events, default), only the frame encoder and skip (frames), "
+                            "or every branch (all)")
+    t_trk.add_argument("--real", action="append", metavar="DIR",
+                       help="labelled real sequences to take triplets from too (repeatable; e.g. "
+                            "../shared/data/real/train; evaluation-only folders are refused)")
+    t_trk.add_argument("--sim", action=argparse.BooleanOptionalAction, default=True,
+                       help="take triplets from hdr-train as well (default on; --no-sim: real only)")
+    t_trk.add_argument("--init", metavar="FILE", help="start from these weights (default: the random init)")
     t_trk.add_argument("--bias", dest="bias", action=argparse.BooleanOptionalAction, default=defaults.bias,
                        help="conv biases (default off: no events in, no features out)")
     t_trk.add_argument("--bank-cache", dest="bank_cache",

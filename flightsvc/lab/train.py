@@ -18,6 +18,12 @@ Data pipeline (training seeds only — :func:`build_bank` refuses any spec whose
    :func:`perception.events._voxel.voxel_patch` with the events of ``[t_{k-1}, t_k)`` and that
    window as the time normalisation — exactly what the online tracker feeds the net.
 
+Real video (``real``, e.g. ``../shared/data/real/train``; issue 15): the labelled real sequences
+give triplets the same way (their boxes only place the crops), with empty voxels (no event
+camera); ``sim=False`` trains on them alone. ``train_branches="frames"`` trains only the frame
+encoder and frame skip, from ``init`` (e.g. the shipped weights, whose event branch and shared
+decoder then stay exactly as they are). The evaluation-only real folders are refused.
+
 Training: :func:`perception.tracking.train_udt.train_step` (forward-forward-backward consistency,
 0.5/0.3/0.2 domain weights, worst-10 % drop, the ED-DCFNet augmentations) on random batches of
 the bank, SGD momentum 0.9, learning rate log-linear from ``lr_start`` to ``lr_end`` over
@@ -84,10 +90,17 @@ class TrainConfig:
     """Centre of the search crops: each frame's own GT box, or the template's (module docstring)."""
     bias: bool = False
     """Conv biases in the trained net (:attr:`perception.tracking.fusion_net.NetConfig.bias`)."""
-    train_branches: Literal["all", "events"] = "events"
+    train_branches: Literal["all", "events", "frames"] = "events"
     """``events``: keep the frame encoder, frame skip and the shared decoder at their seeded random
     init and train only the event encoder and event skip (the random frame features measured
-    better than trained ones, docs/TRACKER.md)."""
+    better than trained ones, docs/TRACKER.md). ``frames``: train only the frame encoder and frame
+    skip (the event branch and the decoder as ``init`` has them)."""
+    real: tuple[str, ...] = ()
+    """Directories of labelled real sequences to take triplets from too (module docstring)."""
+    sim: bool = True
+    """Take triplets from ``suite`` (``False``: from ``real`` only)."""
+    init: str | None = None
+    """A weights file to start from (default: the seeded random init)."""
     batch_size: int = 32
     steps: int = 1000
     lr_start: float = 1e-2
@@ -107,8 +120,15 @@ class TrainConfig:
             raise ValueError(f"bad sizes in {self}")
         if self.max_gap < 1 or self.crop_px % 8:
             raise ValueError(f"max_gap must be >= 1 and crop_px a multiple of 8: {self}")
-        if self.train_branches not in ("all", "events"):
-            raise ValueError(f"train_branches must be 'all' or 'events', got {self.train_branches!r}")
+        if self.train_branches not in ("all", "events", "frames"):
+            raise ValueError("train_branches must be 'all', 'events' or 'frames', "
+                             f"got {self.train_branches!r}")
+        if not self.sim and not self.real:
+            raise ValueError("no training data: give real sequences or keep the simulator")
+        from flightsvc.lab.train_box import refuse_evaluation_only
+
+        for d in self.real:
+            refuse_evaluation_only(d)
         if self.search_centre not in ("own", "template"):
             raise ValueError(f"search_centre must be 'own' or 'template', got {self.search_centre!r}")
         if not 0 < self.lr_end <= self.lr_start:
@@ -219,10 +239,11 @@ def build_bank(
     """Render the training suite one sequence at a time and collect its triplets (training seeds only)."""
     from sim import render_sequence
 
-    specs = training_specs(config.suite, config.max_sequences)
+    specs = training_specs(config.suite, config.max_sequences) if config.sim else []
     rng = np.random.default_rng([config.seed, 1])
     frames: list[npt.NDArray[np.uint8]] = []
     voxels: list[npt.NDArray[np.float16]] = []
+    names: list[str] = [sp.name for sp in specs]
     for spec in specs:
         seq = render_sequence(spec)
         f, v = sequence_triplets(seq.frames, seq.timestamps_us, seq.events.events,
@@ -232,9 +253,25 @@ def build_bank(
         if progress is not None:
             progress(f"{spec.name}: {len(f)} triplets")
         del seq
+    if config.real:
+        from flightsvc.io.sequence import discover_sequences
+        from perception.events import make_events
+
+        no_events = make_events([], [], [], [])
+        for real in discover_sequences(config.real):
+            imgs = np.stack([fr.image for fr in real.frames()])
+            h, w = imgs.shape[1:3]
+            boxes = np.asarray(real.groundtruth, dtype=np.float64)
+            f, v = sequence_triplets(imgs, np.asarray(real.timestamps_us, dtype=np.int64), no_events, (w, h),
+                                     boxes, np.asarray(real.visible, dtype=bool), rng, config)
+            frames.append(f)
+            voxels.append(v)
+            names.append(f"real:{real.name}")
+            if progress is not None:
+                progress(f"real {real.name}: {len(f)} triplets")
     if not frames or sum(len(f) for f in frames) < config.batch_size:
         raise ValueError("not enough training triplets")
-    return TripletBank(np.concatenate(frames), np.concatenate(voxels), tuple(sp.name for sp in specs))
+    return TripletBank(np.concatenate(frames), np.concatenate(voxels), tuple(names))
 
 
 def _windowed_net_class() -> type[Any]:
@@ -324,9 +361,15 @@ def train_on_bank(
     rng = np.random.default_rng([cfg.seed, 2])
     net_cls = _WindowedNet if cfg.feature_window else FusionNet
     net = net_cls(NetConfig(num_bins=cfg.num_bins, bias=cfg.bias), seed=cfg.seed)
-    if cfg.train_branches == "events":
-        for frozen in (net.enc_f, net.feat_f, net.dec):
-            frozen.requires_grad_(False)
+    if cfg.init is not None:
+        start = read_weights(Path(cfg.init)).net
+        if start.config != net.config:
+            raise ValueError(f"{cfg.init}: its net config {start.config} is not the training's {net.config}")
+        net.load_state_dict(start.state_dict())
+    frozen_parts = {"events": (net.enc_f, net.feat_f, net.dec), "frames": (net.enc_e, net.feat_e, net.dec),
+                    "all": ()}[cfg.train_branches]
+    for frozen in frozen_parts:
+        frozen.requires_grad_(False)
     udt = UDTConfig(padding=cfg.padding, lr=cfg.lr_start)
     opt = make_optimizer(net, udt)
     losses: list[float] = []

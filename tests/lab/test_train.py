@@ -112,7 +112,35 @@ def test_events_only_training_keeps_the_frame_branch_at_its_init(tiny_bank: Trip
     assert all(k.startswith(("enc_e.", "feat_e.")) for k in changed), sorted(changed)
     assert not any(k.startswith(frozen) for k in changed)
     with pytest.raises(ValueError, match="train_branches"):
-        TrainConfig(train_branches="frames")  # type: ignore[arg-type]
+        TrainConfig(train_branches="both")  # type: ignore[arg-type]
+
+
+def test_real_video_bank_and_frame_branch_training_from_given_weights(tmp_path: Path) -> None:
+    """``real`` + ``sim=False``: triplets from written real sequences, no events (zero voxels);
+    ``train_branches="frames"`` from ``init`` changes the frame encoder and skip only."""
+    from flightsvc.io.sequence import write_sequence
+    from perception.types import Modality
+
+    frames, ts, _, boxes = _tiny_sequence()
+    write_sequence(tmp_path / "train" / "clip", name="clip", frames=list(frames), timestamps_us=ts,
+                   modality=Modality.RGB, fps=30.0, groundtruth=boxes)
+    cfg = TrainConfig(crop_px=32, samples_per_sequence=8, max_gap=2, min_box_px=4, batch_size=4, steps=3,
+                      seed=2, real=(str(tmp_path / "train"),), sim=False, train_branches="frames",
+                      init=str(tmp_path / "init.npz"))
+    bank = build_bank(cfg)
+    assert bank.sequences == ("real:clip",) and len(bank) == 8
+    assert bank.frames.shape == (8, 3, 32, 32) and not bank.voxels.any()
+    start = FusionNet(NetConfig(num_bins=cfg.num_bins, bias=cfg.bias), seed=9)
+    write_weights(Path(cfg.init or ""), start, PROV)
+    torch.set_num_threads(1)
+    net, _, _ = train_on_bank(bank, cfg)
+    init = start.state_dict()
+    changed = {k for k, v in net.state_dict().items() if not torch.equal(v, init[k])}
+    assert changed and all(k.startswith(("enc_f.", "feat_f.")) for k in changed), sorted(changed)
+    with pytest.raises(ValueError, match="evaluation-only"):
+        TrainConfig(real=(str(tmp_path / "check"),))
+    with pytest.raises(ValueError, match="no training data"):
+        TrainConfig(sim=False)
 
 
 def test_weights_round_trip_bit_exact(tmp_path: Path) -> None:

@@ -22,7 +22,9 @@ Per step (``update``):
    (eq. 8 / 17 / 18 are linear, so ``FFT(F_G + F_V) = FFT(F_G) + FFT(F_V)``).
 4. **Response** (eq. 10) of the mode's model; best scale = argmax of ``max(R)·penalty``;
    sub-pixel parabolic peak; peak value and PSR as the confidence.
-5. **Move** by the peak times the window/feature ratio; new size = window/(1 + padding), clipped to
+5. **Move** by the peak times the window/feature ratio; new size = window/(1 + padding) (with
+   ``scale_method="filter"``: the pyramid is one level and a DSST-style scale filter,
+   :mod:`perception.tracking.scale_filter`, sets the size at the new centre), clipped to
    ``[max(0.2·init, 4), min(image, 5·init)]`` (per axis, with the axes the right way round:
    the reference swapped them, §1.1).
 6. **Box refinement** (optional, a :class:`~perception.tracking.box_net.BoxNet` given): the

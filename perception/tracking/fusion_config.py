@@ -287,7 +287,10 @@ class FusionConfig:
     through the net (DCFNet). ``filter``: a DSST-style 1-D correlation filter over
     ``scale_levels`` sizes on HOG-like features of the image (frames, or an event-count image on
     events-only input; :mod:`perception.tracking.scale_filter`) sets the size after each
-    confident translation step, and the DCF searches one window."""
+    confident translation step, and the DCF searches one window. Session 12, no box net, AUC
+    pyramid / filter: real train 0.434 / 0.458, real check 0.482 / 0.489, Anti-UAV + OTB Crossing
+    0.611 / 0.427 (tiny thermal drones, a pedestrian walking away: the box runs away), hdr-val
+    0.399 / 0.369: the pyramid stays the default (docs/TRACKER.md)."""
     scale_levels: Annotated[int, Range(3, 65)] = 33
     """Levels of the scale filter (odd; DSST's 33)."""
     scale_ratio: Annotated[float, Range(1.0, 1.5, lo_open=True)] = 1.02

@@ -17,9 +17,14 @@ it is, from the image alone, with no knowledge of what the target looks like in 
    the unchanged size, the evidence for a change.
 3. **Learning** (eq. of DSST, linear interpolation with ``lr``) from samples at the new size.
 
-Pure numpy + OpenCV on one gray image (a frame, or an event-count image on events-only input);
-one step costs two sample sets (estimate, learn), well under a millisecond at 33 levels of a
-512 px model (``flightsvc bench tracker``).
+Pure numpy + OpenCV on one gray image (a frame, or an event-count image on events-only input).
+One step takes one sample set (the learning reuses the estimate's samples, shifted by the chosen
+level): about 1.5 ms at 33 levels of a 512 px model on this VM, which doubled the fusion tracker's
+median update on the real train split (2.4 → 4.8 ms, session 12).
+
+Measured in session 12 (docs/TRACKER.md): it follows scale on textured targets but not on targets
+of a few pixels (thermal drones) or a pedestrian walking away, so it is an option
+(``scale.method=filter``), not the default.
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(
             TrainConfig(), feature_window=args.feature_window, search_centre=args.search_centre,
             train_branches=args.train_branches, bias=args.bias, real=tuple(args.real or ()),
-            sim=args.sim, init=args.init)
+            sim=args.sim, init=args.init, lr_start=args.lr, lr_end=args.lr / 100.0)
     except ValueError as exc:
         raise SystemExit(f"flightsvc train tracker: {exc}") from None
     if args.crop is not None:
@@ -77,7 +77,8 @@ def _cmd_train_tracker(args: argparse.Namespace) -> int:
                + f" --search-centre {args.search_centre} --train-branches {args.train_branches}"
                + (" --bias" if args.bias else " --no-bias")
                + "".join(f" --real {d}" for d in cfg.real) + ("" if cfg.sim else " --no-sim")
-               + (f" --init {cfg.init}" if cfg.init else ""))
+               + (f" --init {cfg.init}" if cfg.init else "")
+               + (f" --lr {cfg.lr_start:g}" if cfg.lr_start != TrainConfig().lr_start else ""))
     t0 = time.perf_counter()
     result = train_tracker(out, minutes=args.minutes, steps=args.steps, seed=args.seed, config=cfg,
                            command=command, show_progress=not args.quiet,
@@ -210,6 +211,9 @@ def add_parser(sub: Any) -> None:
     t_trk.add_argument("--sim", action=argparse.BooleanOptionalAction, default=True,
                        help="take triplets from hdr-train as well (default on; --no-sim: real only)")
     t_trk.add_argument("--init", metavar="FILE", help="start from these weights (default: the random init)")
+    t_trk.add_argument("--lr", type=float, default=defaults.lr_start,
+                       help=f"first learning rate, falling log-linearly to a hundredth of it "
+                            f"(default {defaults.lr_start:g})")
     t_trk.add_argument("--bias", dest="bias", action=argparse.BooleanOptionalAction, default=defaults.bias,
                        help="conv biases (default off: no events in, no features out)")
     t_trk.add_argument("--bank-cache", dest="bank_cache",

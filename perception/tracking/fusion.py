@@ -171,9 +171,11 @@ class FusionTracker:
         # Search levels (x factor, y factor): the scale pyramid, then the two aspect levels.
         self._levels = [(float(s), float(s)) for s in cfg.scale_step ** k]
         self._penalties = [float(p) for p in cfg.scale_penalty ** np.abs(k)]
+        self._centre = half
+        """Index of the unchanged size in ``_levels``."""
         self._sizes: SizeFilters | None = None
         if cfg.scale_method == "filter":  # the filter sets the size: the DCF searches one window
-            self._levels, self._penalties = [(1.0, 1.0)], [1.0]
+            self._levels, self._penalties, self._centre = [(1.0, 1.0)], [1.0], 0
             self._sizes = SizeFilters(cfg.scale_levels, cfg.scale_ratio, cfg.scale_aspect_levels,
                                       cfg.scale_aspect_ratio, lr=cfg.scale_lr,
                                       min_margin=cfg.scale_min_margin)
@@ -234,10 +236,7 @@ class FusionTracker:
     def _scale_ids(self, st: FusionState) -> list[int]:
         """Which pyramid levels this step searches (the scale schedule, module docstring)."""
         cfg = self.config
-        n = len(self._levels)
-        if n == 1:  # the scale filter sets the size
-            return [0]
-        centre = cfg.num_scales // 2
+        n, centre = len(self._levels), self._centre
         if st.low_conf or (cfg.scale_schedule == "full" and st.steps % cfg.scale_interval == 0):
             return list(range(n))
         if cfg.scale_schedule == "alternate" and n > 1 and st.steps % cfg.scale_interval == 0:
@@ -378,7 +377,7 @@ class FusionTracker:
             spectra = self._features(image, events, windows)
             branch = select_branch(spectra, st.models, cfg.fusion)
             if branch is None:  # no model yet for the inputs present (e.g. no events at init)
-                self._learn(st, spectra, scale_ids.index(self._levels.index((1.0, 1.0))), (0.0, 0.0), 1.0)
+                self._learn(st, spectra, scale_ids.index(self._centre), (0.0, 0.0), 1.0)
                 return self._coast(obs, st)
             resp, unsure, peaks = branch_response(spectra, st, branch, cfg, self._feat)
             best_vals = resp.flatten(1).amax(dim=1)

@@ -281,8 +281,9 @@ class SizeFilters:
         """Start the filters on the box ``(cx, cy, w, h)``; without any input they stay unready."""
         gray = filter_image(image, events)
         for f in self.filters:
-            f.reset()
-            if gray is not None:
+            if gray is None:
+                f.reset()
+            else:
                 f.initialize(gray, *box)
 
     def update(self, image: npt.NDArray[np.uint8] | None, events: EventPacket | None,

@@ -61,19 +61,31 @@ GAMMA = 2.2
 _MAX_GAIN = 256.0
 
 
+def smooth_planes(planes: F32, sigma: float, *, cell_sigma: float = 8.0) -> F32:
+    """Gaussian blur of ``sigma`` px of each plane of ``planes`` (``(H, W, C)``), computed on a copy
+    area-averaged by ``k = floor(sigma / cell_sigma)`` (blur ``sigma / k``) and resized back
+    bilinearly: a field this smooth loses nothing at 1/k of the resolution, and the blur costs
+    ``k²`` times less (the local gain's sigma is a quarter of the crop)."""
+    h, w = planes.shape[:2]
+    k = int(sigma // cell_sigma)
+    if k < 2 or min(h, w) < 4 * k:
+        return np.asarray(cv2.GaussianBlur(planes, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE),
+                          np.float32).reshape(planes.shape)
+    small = cv2.resize(planes, (max(1, round(w / k)), max(1, round(h / k))), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / k, borderType=cv2.BORDER_REPLICATE)
+    out = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.asarray(out, np.float32).reshape(planes.shape)
+
+
 def local_gain(objective: F32, reference: F32, valid: F32) -> F32:
     """``objective`` re-exposed pixel by pixel to ``reference``'s local level (step 1)."""
     lin_obj = np.power(objective, GAMMA, dtype=np.float32)
     lin_ref = np.power(reference, GAMMA, dtype=np.float32)
-    sigma = max(objective.shape) / 4.0
-
-    def blur(a: F32) -> F32:
-        return np.asarray(cv2.GaussianBlur(a, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE), np.float32)
-
     eps = np.float32(1e-4)
-    weight = blur(valid)
-    mean_ref = blur(lin_ref * valid) / np.maximum(weight, eps)
-    mean_obj = blur(lin_obj * valid) / np.maximum(weight, eps)
+    smooth = smooth_planes(np.dstack([valid, lin_ref * valid, lin_obj * valid]), max(objective.shape) / 4.0)
+    weight = smooth[..., 0]
+    mean_ref = smooth[..., 1] / np.maximum(weight, eps)
+    mean_obj = smooth[..., 2] / np.maximum(weight, eps)
     real = valid > 0.5
     global_gain = (float(lin_ref[real].mean()) + 1e-4) / (float(lin_obj[real].mean()) + 1e-4)
     gain = np.where(weight > 0.2, (mean_ref + eps) / (mean_obj + eps), np.float32(global_gain))

@@ -16,6 +16,7 @@ All coordinates are region pixels (``x`` right, ``y`` down) of the :class:`Regio
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -24,7 +25,7 @@ import numpy.typing as npt
 
 from perception.enhance.visibility import Region
 
-__all__ = ["KeyPoints", "event_harris", "random_events", "rgb_harris"]
+__all__ = ["Events", "KeyPoints", "event_harris", "events_in", "random_events", "rgb_harris"]
 
 F32 = npt.NDArray[np.float32]
 _QUALITY = 0.01
@@ -70,33 +71,63 @@ def _nearest(points: F32, candidates: F32, radius: float,
     return idx, d2[np.arange(points.shape[0]), idx] <= radius * radius
 
 
-def _event_frame(x: npt.NDArray[np.int32], y: npt.NDArray[np.int32], region: Region, blur: float) -> F32:
-    counts = np.bincount(y * region.w + x, minlength=region.h * region.w)  # np.add.at, 10x faster
-    frame = counts.reshape(region.h, region.w).astype(np.float32)
+def _event_frame(x: npt.NDArray[np.int32], y: npt.NDArray[np.int32], shape: tuple[int, int],
+                 blur: float) -> F32:
+    h, w = shape
+    counts = np.bincount(y * w + x, minlength=h * w)  # np.add.at, 10x faster
+    frame = counts.reshape(h, w).astype(np.float32)
     if blur > 0:
         frame = np.asarray(cv2.GaussianBlur(frame, (0, 0), blur), np.float32)
     return frame
 
 
-def event_harris(events: npt.NDArray[np.void], region: Region, t_ref_us: int, t_obj_us: int, *,
+Events = npt.NDArray[np.void] | Sequence[npt.NDArray[np.void]]
+"""Events in the canonical structured array (sorted by ``t``), or several such arrays in time
+order (e.g. one per frame of a window: they are filtered before they are joined, which is
+cheaper than joining the whole packets)."""
+
+
+def events_in(events: Events, region: Region, lo: int, hi: int,
+              ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int64]]:
+    """``(x, y, t)`` of the events with ``lo <= t < hi`` inside ``region`` (region pixels), in
+    time order."""
+    chunks = [events] if isinstance(events, np.ndarray) else list(events)
+    xs, ys, ts = [], [], []
+    for chunk in chunks:
+        t = chunk["t"]
+        ev = chunk[np.searchsorted(t, lo, "left"):np.searchsorted(t, hi, "left")]
+        if ev.size == 0:
+            continue
+        ex, ey = ev["x"], ev["y"]  # uint16 views: compared in place, only the hits are copied
+        hit = np.flatnonzero((ex >= region.x0) & (ex < region.x0 + region.w)
+                             & (ey >= region.y0) & (ey < region.y0 + region.h))
+        xs.append(ex[hit].astype(np.int32) - region.x0)
+        ys.append(ey[hit].astype(np.int32) - region.y0)
+        ts.append(ev["t"][hit].astype(np.int64))
+    if not xs:
+        return np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0, np.int64)
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(ts)
+
+
+def event_harris(events: Events, region: Region, t_ref_us: int, t_obj_us: int, *,
                  groups: int = 6, radius: float = 4.0, max_corners: int = 48,
-                 min_events: int = 40, blur: float = 1.0) -> KeyPoints:
+                 min_events: int = 40, blur: float = 1.0, scale: int = 1) -> KeyPoints:
     """Key points of the reference frame at ``t_ref_us`` mapped to the objective at ``t_obj_us``
     through Harris corners of ``groups`` event frames between them (either order of times).
 
-    ``events``: the canonical structured array (sorted by ``t``), in sensor pixels; only those inside
-    ``region`` count. A group with fewer than ``min_events`` events is skipped (its corners would be
-    noise). Fewer than two usable groups: no key points."""
-    if groups < 2:
-        raise ValueError("event_harris needs at least two groups")
+    ``events`` (:data:`Events`) in sensor pixels; only those inside ``region`` count. A group with
+    fewer than ``min_events`` events is skipped (its corners would be noise). Fewer than two
+    usable groups: no key points. ``scale`` > 1 bins the events into ``scale``² px cells (the
+    event frames, blur, corner spacing and match radius all shrink by it; the key points come back
+    at the cells' centres in region pixels): the corner search costs ``scale²`` times less."""
+    if groups < 2 or scale < 1:
+        raise ValueError("event_harris needs at least two groups and a scale >= 1")
     lo, hi = sorted((int(t_ref_us), int(t_obj_us)))
-    t = events["t"]
-    a, b = np.searchsorted(t, lo, "left"), np.searchsorted(t, hi, "left")
-    ev = events[a:b]
-    x = ev["x"].astype(np.int32) - region.x0
-    y = ev["y"].astype(np.int32) - region.y0
-    inside = (x >= 0) & (x < region.w) & (y >= 0) & (y < region.h)
-    x, y, te = x[inside], y[inside], ev["t"][inside]
+    x, y, te = events_in(events, region, lo, hi)
+    if scale > 1:
+        x, y = x // scale, y // scale
+    shape = (-(-region.h // scale), -(-region.w // scale))
+    blur, radius, spacing = blur / scale, radius / scale, max(1.0, 3.0 / scale)
     edges = np.linspace(lo, hi, groups + 1)
     # te is sorted: group g, edges[g] <= t < edges[g + 1], is one slice
     bounds = np.searchsorted(te, edges, "left")
@@ -105,34 +136,33 @@ def event_harris(events: npt.NDArray[np.void], region: Region, t_ref_us: int, t_
     for g in range(groups):
         s, e = int(bounds[g]), int(bounds[g + 1])
         if e - s >= min_events:
-            frames.append(_event_frame(x[s:e], y[s:e], region, blur))
+            frames.append(_event_frame(x[s:e], y[s:e], shape, blur))
     if len(frames) < 2:
         return KeyPoints.empty()
     if t_obj_us < t_ref_us:
         frames.reverse()  # walk from the reference's time to the objective's
-    start = _corners(frames[0], max_corners, _QUALITY, 3.0)
+    start = _corners(frames[0], max_corners, _QUALITY, spacing)
     current = start.copy()
     alive = np.ones(start.shape[0], bool)
     for frame in frames[1:]:
-        nxt = _corners(frame, max_corners * 2, _QUALITY, 3.0)
+        nxt = _corners(frame, max_corners * 2, _QUALITY, spacing)
         idx, ok = _nearest(current, nxt, radius)
         alive &= ok
         if nxt.shape[0]:
             current = np.where(ok[:, None], nxt[idx], current)
-    return KeyPoints(start[alive], current[alive])
+    if scale == 1:
+        return KeyPoints(start[alive], current[alive])
+    half = (scale - 1) / 2.0
+    return KeyPoints(start[alive] * scale + half, current[alive] * scale + half)
 
 
-def random_events(events: npt.NDArray[np.void], region: Region, t_ref_us: int, t_obj_us: int, *,
+def random_events(events: Events, region: Region, t_ref_us: int, t_obj_us: int, *,
                   count: int = 48, seed: int = 0) -> KeyPoints:
     """Seed A's "random event signals" guide: ``count`` random events between the two frames,
     inside ``region``, taken as key points that did not move."""
     lo, hi = sorted((int(t_ref_us), int(t_obj_us)))
-    t = events["t"]
-    ev = events[np.searchsorted(t, lo, "left"):np.searchsorted(t, hi, "left")]
-    x = ev["x"].astype(np.float32) - region.x0
-    y = ev["y"].astype(np.float32) - region.y0
-    inside = (x >= 0) & (x < region.w) & (y >= 0) & (y < region.h)
-    pts = np.stack([x[inside], y[inside]], axis=1)
+    x, y, _ = events_in(events, region, lo, hi)
+    pts = np.stack([x, y], axis=1).astype(np.float32)
     if pts.shape[0] > count:
         pts = pts[np.random.default_rng(seed).choice(pts.shape[0], count, replace=False)]
     return KeyPoints(pts.copy(), pts.copy())

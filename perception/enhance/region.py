@@ -64,13 +64,23 @@ class EnhanceConfig:
     sigma_px: float = 2.0
     anchor_renew: float = 0.8
     anchor: bool = False
+    """Tone the region to the anchor when the window holds no good frame (module docstring)."""
     min_keypoints: int = 3
     align_scale: float = 2.0
     align_min_px: int = 64
-    """Tone the region to the anchor when the window holds no good frame (module docstring)."""
+    event_scale: int = 2
+    """Event frames of alignment regions of at least ``event_scale_from_px`` px (the larger side)
+    are binned into ``event_scale``² px cells (:func:`event_harris`'s ``scale``)."""
+    event_scale_from_px: int = 128
+    quick_skip: float = 0.8
+    """A frame whose region's visibility is at least this fraction of the best the window's frames
+    had at their own regions (when each was the current frame) needs no repair: the window's
+    crops at the current region are scored only otherwise (``inf``: always score them). Above
+    ``low_visibility``, so that a region which moved does not hide a degraded frame."""
 
     def __post_init__(self) -> None:
-        if self.window < 2 or self.max_iterations < 1 or self.groups_per_frame < 1 or self.min_region_px < 8:
+        if self.window < 2 or self.max_iterations < 1 or self.groups_per_frame < 1 or self.min_region_px < 8 \
+                or self.event_scale < 1 or not self.quick_skip > 0:
             raise ValueError(f"bad enhancement settings {self}")
         if not (0.0 < self.low_visibility <= 1.0 and 0.0 <= self.eta < 1.0 and self.context > 0
                 and self.radius_px > 0 and self.sigma_px > 0):
@@ -109,6 +119,8 @@ class _Seen:
     t_us: int
     image: npt.NDArray[np.uint8]
     events: npt.NDArray[np.void] | None
+    visibility: float | None
+    """The visibility of its search region when it was the current frame (``None``: not scored)."""
 
 
 def net_input(objective: F32, aligned: Aligned, kp: KeyPoints, size_px: int) -> torch.Tensor:
@@ -155,18 +167,20 @@ class RegionEnhancer:
         frame = obs.frame
         if frame is None:
             return obs
+        scored: list[float] = []
         try:
             if box is None or self.config.method == "off":
                 return obs
-            return self._enhance(obs, frame, box)
+            return self._enhance(obs, frame, box, scored)
         finally:
-            self.observe(obs)
+            self.observe(obs, scored[0] if scored else None)
 
-    def observe(self, obs: Observation) -> None:
-        """Add ``obs`` to the window (frames only) without repairing anything."""
+    def observe(self, obs: Observation, visibility: float | None = None) -> None:
+        """Add ``obs`` to the window (frames only) without repairing anything; ``visibility``: its
+        search region's, if scored."""
         if obs.frame is not None:
             events = None if obs.events is None else obs.events.events
-            self._seen.append(_Seen(obs.t_us, obs.frame.image, events))
+            self._seen.append(_Seen(obs.t_us, obs.frame.image, events, visibility))
 
     def window_pair(self, obs: Observation, box: BoxPx) -> WindowPair | None:
         """The reference the window would repair ``obs``'s search region from, aligned (steps 1-3),
@@ -180,6 +194,9 @@ class RegionEnhancer:
     def _window_pair(self, obs: Observation, region: Region, current: F32, v_now: float) -> WindowPair | None:
         cfg = self.config
         if not self._seen:
+            return None
+        known = [s.visibility for s in self._seen if s.visibility is not None]
+        if len(known) == len(self._seen) and v_now >= cfg.quick_skip * max(known):
             return None
         crops = [crop_gray(s.image, region) for s in self._seen]
         scores = [visibility(c, cfg.sigma_px) for c in crops] + [v_now]
@@ -196,12 +213,14 @@ class RegionEnhancer:
             return None  # no motion to align by: a reference at the wrong place does harm
         return WindowPair(region, current, align_reference(crops[ref_index], kp), kp, ref.t_us, v_now / best)
 
-    def _enhance(self, obs: Observation, frame: Frame, box: BoxPx) -> Observation:
+    def _enhance(self, obs: Observation, frame: Frame, box: BoxPx, scored: list[float]) -> Observation:
+        """``obs`` repaired (or itself); the region's visibility is appended to ``scored``."""
         start = time.perf_counter()
         cfg = self.config
         region = self.region(box, frame.width, frame.height)
         current = crop_gray(frame.image, region)
         v_now = visibility(current, cfg.sigma_px)
+        scored.append(v_now)
         anchor = self._anchor
         if anchor is None or v_now >= cfg.anchor_renew * anchor[1]:
             self._anchor = (obs.t_us, v_now, current)
@@ -238,13 +257,14 @@ class RegionEnhancer:
                 chunks.append(obs.events.events)
             if not chunks:
                 return KeyPoints.empty()
-            events = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
             if cfg.keypoints == "random":
-                kp = random_events(events, area, ref.t_us, obs.t_us, seed=obs.t_us & 0xFFFF)
+                kp = random_events(chunks, area, ref.t_us, obs.t_us, seed=obs.t_us & 0xFFFF)
             else:
                 frames_apart = len(self._seen) - ref_index  # frame intervals from the reference to now
                 groups = max(2, cfg.groups_per_frame * frames_apart)
-                kp = event_harris(events, area, ref.t_us, obs.t_us, groups=groups, radius=cfg.radius_px)
+                scale = cfg.event_scale if max(area.w, area.h) >= cfg.event_scale_from_px else 1
+                kp = event_harris(chunks, area, ref.t_us, obs.t_us, groups=groups, radius=cfg.radius_px,
+                                  scale=scale)
         shift = np.array([region.x0 - area.x0, region.y0 - area.y0], np.float32)
         return KeyPoints(kp.ref - shift, kp.obj - shift)
 

@@ -96,9 +96,9 @@ from perception.tracking.dcf import (
     peak_to_sidelobe,
     response_peak,
 )
-from perception.tracking.fusion_box import box_crop, crop_frame, refine_box
+from perception.tracking.fusion_box import box_crop, crop_frame, frame_branch_input, refine_box
 from perception.tracking.fusion_config import FusionConfig, OptionError, Range, TrackerMode
-from perception.tracking.fusion_net import FusionNet, NetConfig, frame_to_input
+from perception.tracking.fusion_net import BranchFeatures, FusionNet, NetConfig
 from perception.tracking.fusion_response import branch_response, select_branch
 from perception.tracking.fusion_state import Branch, BranchModel, Confidence, FusionState, Window
 from perception.tracking.scale_filter import SizeFilters
@@ -211,9 +211,9 @@ class FusionTracker:
     ) -> dict[Branch, torch.Tensor]:
         """Windowed spectra per available branch (and fused) for the given search windows."""
         crop = self.config.crop_px
-        frames_t = voxels_t = None
+        frames_t = voxels_t = hand = None
         if image is not None:
-            frames_t = frame_to_input(torch.from_numpy(crop_frame(image, windows, crop)))
+            frames_t, hand = frame_branch_input(image, windows, self.config, self._feat)
         if events is not None:
             t0 = time.perf_counter()
             t_range = (events.t0_us, max(events.t0_us, events.t1_us - 1))
@@ -222,14 +222,17 @@ class FusionTracker:
             voxels_t = torch.from_numpy(vox)
             self.last_phase_ms["voxelise"] = (self.last_phase_ms.get("voxelise", 0.0)
                                               + (time.perf_counter() - t0) * 1e3)
-        feats = self.net(frames_t, voxels_t, self._p)
+        feats = (self.net(frames_t, voxels_t, self._p) if frames_t is not None or voxels_t is not None
+                 else BranchFeatures(None, None))
         spectra: dict[Branch, torch.Tensor] = {}
-        if feats.frames is not None:
-            spectra["frames"] = torch.fft.rfft2(feats.frames * self._window)
+        frame_feats = feats.frames if hand is None else (
+            hand if feats.frames is None else torch.cat([feats.frames, hand], dim=1))
+        if frame_feats is not None:
+            spectra["frames"] = torch.fft.rfft2(frame_feats * self._window)
         if feats.events is not None:
             spectra["events"] = torch.fft.rfft2(feats.events * self._window)
         # Response fusion keeps no fused model, so it needs no fused spectrum either.
-        if feats.frames is not None and feats.events is not None and self.config.fusion == "features":
+        if "frames" in spectra and feats.events is not None and self.config.fusion == "features":
             spectra["fused"] = spectra["frames"] + spectra["events"]
         return spectra
 
@@ -271,21 +274,20 @@ class FusionTracker:
         """
         candidates: tuple[Branch, ...] = ("frames", "events")
         names: list[Branch] = [name for name in candidates if name in spectra]
-        stacked = torch.cat([spectra[name][index:index + 1] for name in names])
+        parts = [spectra[name][index:index + 1] for name in names]  # branches may differ in channels
         if shift != (0.0, 0.0):
-            stacked = stacked * self._phase(-shift[0], -shift[1])
+            phase = self._phase(-shift[0], -shift[1])
+            parts = [part * phase for part in parts]
         if "fused" in spectra:
-            stacked = torch.cat([stacked, stacked.sum(dim=0, keepdim=True)])
+            parts.append(parts[0] + parts[1])
             names.append("fused")
-        energy = kernel_energy(stacked)  # (K, H, W//2+1), one call for all branches
-        alphaf = self._yf / (energy + self.config.lam)
-        totals = energy.flatten(1).sum(dim=1).tolist()
         empty = False
-        for i, name in enumerate(names):
-            if (name == "fused" and empty) or totals[i] <= _MIN_ENERGY:
+        for name, zf in zip(names, parts, strict=True):
+            energy = kernel_energy(zf)[0]
+            if (name == "fused" and empty) or float(energy.sum()) <= _MIN_ENERGY:
                 empty = True
                 continue
-            zf, af = stacked[i:i + 1], alphaf[i]
+            af = self._yf / (energy + self.config.lam)
             old = st.models.get(name)
             if old is None or lr >= 1.0:
                 st.models[name] = BranchModel(zf, af)

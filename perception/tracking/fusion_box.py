@@ -14,14 +14,17 @@ import math
 import cv2
 import numpy as np
 import numpy.typing as npt
+import torch
 
 from perception.events import patch_affine
 from perception.tracking.box_net import BoxNet, BoxNetConfig, box_input
 from perception.tracking.fusion_config import FusionConfig
+from perception.tracking.fusion_net import frame_to_input
 from perception.tracking.fusion_state import FusionState, Window
+from perception.tracking.hog import cell_features
 from perception.types import BoxPx
 
-__all__ = ["box_crop", "crop_frame", "refine_box"]
+__all__ = ["box_crop", "crop_frame", "frame_branch_input", "refine_box"]
 
 
 def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: int) -> npt.NDArray[np.float32]:
@@ -40,6 +43,24 @@ def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: in
             patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
         out[i, 0] = patch
     return out
+
+
+def frame_branch_input(image: npt.NDArray[np.uint8], windows: list[Window], config: FusionConfig,
+                       feat: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The frame branch's input for the search windows: the feature net's (``crop_px`` crops,
+    :func:`frame_to_input`-scaled; ``None`` with ``frame_features = "hog"``) and the hand-made
+    features (``hog``/``both``: :func:`cell_features` of ``feat·hog_cell`` px crops, ``(S, 10,
+    feat, feat)``, times ``hog_weight`` in ``both``; ``None`` with ``"net"``)."""
+    kind = config.frame_features
+    net_in = hand = None
+    if kind != "hog":
+        net_in = frame_to_input(torch.from_numpy(crop_frame(image, windows, config.crop_px)))
+    if kind != "net":
+        cell = config.hog_cell
+        crops = crop_frame(image, windows, feat * cell)[:, 0]
+        weight = config.hog_weight if kind == "both" else 1.0
+        hand = torch.from_numpy((cell_features(crops, cell) * weight).astype(np.float32))
+    return net_in, hand
 
 
 def box_crop(image: npt.NDArray[np.uint8], box: BoxPx, config: BoxNetConfig) -> npt.NDArray[np.float32]:

@@ -304,6 +304,20 @@ class FusionConfig:
     scale_min_margin: Annotated[float, Range(0.0, 1.0)] = 0.0
     """Evidence needed to change the size or aspect: the filter's peak must exceed its response at
     the unchanged size by this fraction of the peak (0: always follow the peak, as DSST)."""
+    frame_features: Literal["net", "hog", "both"] = "net"
+    """What the frame branch's DCF correlates. ``net``: the feature net's frame branch (ED-DCFNet
+    eq. 7/18). ``hog``: hand-made HOG-like cell features (:mod:`perception.tracking.hog`, 9
+    orientation bins + mean intensity, the features KCF/DSST/CSRT use) of a
+    ``feature side · hog_cell`` px crop of the same window; nothing learned, nothing fitted to the
+    simulator. ``both``: the two stacked along the channels, the HOG ones times ``hog_weight``.
+    ``hog`` and ``both`` need response fusion (``fusion.fusion=responses``) in the combined modes:
+    feature fusion sums the two branches channel by channel."""
+    hog_weight: Annotated[float, Range(0.0, math.inf)] = 5.0
+    """Factor on the HOG channels in ``both`` (5: their energy per cell about the random net's on the
+    real train split's first frames, ~0.36 against 8-20)."""
+    hog_cell: Annotated[int, Range(1, 16)] = 4
+    """Cell side in crop pixels of the ``hog`` frame features (the crop is the feature side times
+    this)."""
     num_bins: Annotated[int, Range(1, 64)] = DEFAULT_NUM_BINS
     """Time bins of the event voxel (ED-DCFNet eq. 1, B); must match the net's."""
     seed: Annotated[int, Range(0, 2**63 - 1)] = 0
@@ -327,13 +341,19 @@ class FusionConfig:
         ``Literal``) and its rule (:func:`check_option`); raises :class:`OptionError`."""
         for name in _field_checks():
             check_option(name, getattr(self, name))
+        combined = self.mode not in {"frames", "events"}
+        if self.frame_features != "net" and self.fusion == "features" and combined:
+            raise OptionError("frame_features", f"frame_features={self.frame_features} needs "
+                              "fusion=responses in the combined modes (feature fusion adds the "
+                              "branches channel by channel)")
 
 
 OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
     "dcf": ("crop_px", "padding", "min_window_px", "sigma_factor", "lam", "interp", "num_scales",
             "scale_step", "scale_penalty", "scale_interval", "aspect_step", "scale_schedule",
             "min_peak", "min_psr"),
-    "net": ("num_bins", "seed"),
+    "net": ("num_bins", "seed", "frame_features", "hog_cell",
+            "hog_weight"),
     "fusion": ("frame_weight", "fusion", "ir_events", "update_ratio"),
     "box": ("box_refine", "box_rate", "box_max_step", "box_max_shift", "box_centre_authority",
             "box_authority", "box_aspect_authority", "box_aspect_probe", "box_aspect_gain"),

@@ -37,14 +37,11 @@ import numpy as np
 import numpy.typing as npt
 
 from perception.events import EventPacket, count_frame
+from perception.tracking.hog import cell_features
 
 __all__ = ["Gray", "ScaleEstimate", "ScaleFilter", "SizeFilters", "aspect_factors", "filter_image",
            "level_features", "scale_factors"]
 
-_BINS = 9
-"""Unsigned gradient-orientation bins (HOG's 20° bins)."""
-_CLIP = 0.2
-"""HOG's clipping of normalised histogram values."""
 _EPS = 1e-6
 Gray = npt.NDArray[np.float32]
 """A gray float image (frame or event-count image)."""
@@ -93,37 +90,9 @@ def _hann(n: int) -> npt.NDArray[np.float64]:
 
 
 def level_features(stack: npt.NDArray[np.float32], cell: int) -> npt.NDArray[np.float64]:
-    """HOG-like features of each ``(H, W)`` sample in ``stack`` (``(L, H, W)`` gray float) →
-    ``(L, D)``: 9 unsigned-orientation bins per ``cell``² cell (soft-assigned to the two nearest
-    bins), divided by the root of the gradient energy of the 3x3 neighbouring cells and clipped at
-    0.2, and the cell's mean intensity standardised per sample."""
-    n, h, w = stack.shape
-    gx = np.zeros_like(stack)
-    gy = np.zeros_like(stack)
-    gx[:, :, 1:-1] = stack[:, :, 2:] - stack[:, :, :-2]
-    gy[:, 1:-1, :] = stack[:, 2:, :] - stack[:, :-2, :]
-    mag, ang = cv2.cartToPolar(gx.reshape(n * h, w), gy.reshape(n * h, w))  # angle in [0, 2pi)
-    ang = ang.reshape(n, h, w) * (_BINS / math.pi)
-    ang[ang >= _BINS] -= _BINS  # unsigned: [0, 9)
-    mag = mag.reshape(n, h, w)
-    lo = ang.astype(np.int64)
-    frac = ang - lo
-    lo[lo >= _BINS] = 0
-    hi = lo + 1
-    hi[hi == _BINS] = 0
-    ch, cw = h // cell, w // cell
-    cell_id = ((np.arange(h) // cell)[:, None] * cw + (np.arange(w) // cell)[None, :])
-    base = (np.arange(n)[:, None, None] * (ch * cw) + cell_id[None]) * _BINS
-    size = n * ch * cw * _BINS
-    hist = np.bincount((base + lo).ravel(), weights=(mag * (1.0 - frac)).ravel(), minlength=size)
-    hist += np.bincount((base + hi).ravel(), weights=(mag * frac).ravel(), minlength=size)
-    hist = hist.reshape(n, ch, cw, _BINS)
-    energy = np.pad((hist ** 2).sum(axis=3), ((0, 0), (1, 1), (1, 1)), mode="edge")
-    block = sum(energy[:, i:i + ch, j:j + cw] for i in range(3) for j in range(3))
-    hist = np.minimum(hist / np.sqrt(block + _EPS)[..., None] * 3.0, _CLIP)
-    means = stack.reshape(n, ch, cell, cw, cell).mean(axis=(2, 4))
-    means = (means - means.mean(axis=(1, 2), keepdims=True)) / (means.std(axis=(1, 2), keepdims=True) + 1.0)
-    return np.concatenate([hist.reshape(n, -1), 0.5 * means.reshape(n, -1)], axis=1)
+    """HOG-like features (:func:`perception.tracking.hog.cell_features`) of each ``(H, W)``
+    sample in ``stack`` (``(L, H, W)`` gray float) → ``(L, D)``."""
+    return cell_features(stack, cell).reshape(len(stack), -1)
 
 
 class ScaleFilter:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from perception.enhance.align import align_reference, keypoint_map
-from perception.enhance.classical import classical_enhance, match_histogram
-from perception.enhance.keypoints import KeyPoints, event_harris, random_events, rgb_harris
+from perception.enhance.classical import classical_enhance, match_histogram, smooth_planes
+from perception.enhance.keypoints import KeyPoints, event_harris, events_in, random_events, rgb_harris
 from perception.enhance.visibility import Region, crop_gray, select_pairs, visibility
 from perception.events import make_events
 
@@ -96,6 +96,49 @@ def test_event_harris_follows_the_motion_between_the_frames() -> None:
     assert shift == pytest.approx(np.array(v) * 2.5, abs=3.5)
     back = event_harris(ev, region, 3000, 0, groups=6, radius=6.0, min_events=10)
     assert np.median(back.obj - back.ref, axis=0) == pytest.approx(-np.array(v) * 2.5, abs=3.5)
+
+
+def test_event_harris_on_binned_events_follows_the_same_motion() -> None:
+    v = (6.0, -3.0)
+    ev = _moving_square_events(v, 0, 3000)
+    region = Region(0, 0, 96, 96)
+    kp = event_harris(ev, region, 0, 3000, groups=6, radius=6.0, min_events=10, scale=2)
+    assert len(kp) >= 4
+    assert kp.ref.min() >= 0 and kp.ref.max() < 96  # region pixels, not cells
+    assert np.median(kp.obj - kp.ref, axis=0) == pytest.approx(np.array(v) * 2.5, abs=3.5)
+    with pytest.raises(ValueError, match="scale"):
+        event_harris(ev, region, 0, 3000, scale=0)
+
+
+def test_events_given_in_chunks_are_the_events_given_joined() -> None:
+    ev = _moving_square_events((2.0, 1.0), 0, 3000)
+    chunks = np.array_split(ev, 5)
+    region = Region(10, 15, 50, 40)
+    joined = events_in(ev, region, 400, 2600)
+    split = events_in(chunks, region, 400, 2600)
+    for a, b in zip(joined, split, strict=True):
+        assert np.array_equal(a, b)
+    x, y, t = joined
+    assert x.size > 0 and x.min() >= 0 and x.max() < 50 and y.min() >= 0 and y.max() < 40
+    assert t.min() >= 400 and t.max() < 2600 and np.all(np.diff(t) >= 0)
+    assert events_in([], region, 0, 10)[0].size == 0
+    kp1 = event_harris(ev, Region(0, 0, 96, 96), 0, 3000, groups=6, radius=6.0, min_events=10)
+    kp2 = event_harris(chunks, Region(0, 0, 96, 96), 0, 3000, groups=6, radius=6.0, min_events=10)
+    assert np.array_equal(kp1.ref, kp2.ref) and np.array_equal(kp1.obj, kp2.obj)
+
+
+def test_smoothing_at_low_resolution_matches_the_full_blur() -> None:
+    rng = np.random.default_rng(3)
+    planes = cv2.GaussianBlur(rng.random((200, 160, 3)).astype(np.float32), (0, 0), 3)
+    planes[40:120, 30:90] += 0.5
+    sigma = 50.0
+    full = cv2.GaussianBlur(planes, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    fast = smooth_planes(planes, sigma)
+    assert fast.shape == planes.shape and fast.dtype == np.float32
+    step = float(full.max() - full.min())
+    assert float(np.abs(fast - full)[20:-20, 20:-20].max()) < 0.05 * step
+    small = smooth_planes(planes[:20, :20], 5.0)  # too small to shrink: the plain blur
+    assert np.allclose(small, cv2.GaussianBlur(planes[:20, :20], (0, 0), 5.0, borderType=cv2.BORDER_REPLICATE))
 
 
 def test_event_harris_without_events_gives_no_points() -> None:

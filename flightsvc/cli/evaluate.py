@@ -68,9 +68,23 @@ def _absence_dict(a: AbsenceScores | None) -> Metrics:
     }
 
 
+def starts_count(text: str) -> int:
+    """``--starts``: 1 to :data:`~flightsvc.lab.evaluation.MAX_STARTS` runs per sequence."""
+    from flightsvc.lab.evaluation import MAX_STARTS
+
+    value = positive_int(text)
+    if value > MAX_STARTS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_STARTS} starts (the first box and OTB's "
+                                         f"{MAX_STARTS - 1} perturbations), got {value}")
+    return value
+
+
 def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
               out_dir: Path | None, progress: bool, plots_dir: Path | None = None,
-              threads: int = 1) -> dict[str, object]:
+              threads: int = 1, starts: int = 1) -> dict[str, object]:
+    """Score each tracker on each sequence (``starts`` > 1: that many runs per sequence, from the
+    first box and its OTB spatial-robustness perturbations, scores averaged per sequence;
+    predictions, plots and absence counts come from the unperturbed run)."""
     import cv2
     import numpy as np
     import torch
@@ -98,18 +112,21 @@ def evaluate(seq_paths: SequenceABC[str | Path], trackers: SequenceABC[str],
     per_tracker: dict[str, list[SequenceScores]] = {t: [] for t in trackers}
     fps: dict[str, list[float]] = {t: [] for t in trackers}
     runs: dict[str, list[SequenceRun]] = {t: [] for t in trackers}
-    total = sum(len(s) for s in seqs) * len(trackers)
+    total = sum(len(s) for s in seqs) * len(trackers) * starts
     with tqdm(total=total, desc="eval", unit="frame", disable=not progress) as bar:
         for seq in seqs:
             for name in trackers:
-                run = run_tracker(seq, make_tracker(name), progress=bar.update)
+                tries = [run_tracker(seq, make_tracker(name), progress=bar.update, start=k)
+                         for k in range(starts)]
+                run = tries[0]
+                scores = run.scores if starts == 1 else mean_scores([r.scores for r in tries])
                 if out_dir is not None:
                     write_predictions(out_dir / name / f"{seq.name}.txt", run.boxes)
-                m: Metrics = {**_scores_dict(run.scores), **_absence_dict(run.absence),
-                              "fps": run.fps}
+                speed = float(np.mean([r.fps for r in tries]))
+                m: Metrics = {**_scores_dict(scores), **_absence_dict(run.absence), "fps": speed}
                 rows.append((seq.name, name, m))
-                per_tracker[name].append(run.scores)
-                fps[name].append(run.fps)
+                per_tracker[name].append(scores)
+                fps[name].append(speed)
                 runs[name].append(run)
     for name in trackers:
         mean = _scores_dict(mean_scores(per_tracker[name]))
@@ -152,7 +169,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     trackers = [with_enhance(t, args.enhance) for t in args.tracker or [DEFAULT_TRACKER]]
     result = evaluate(args.seq_dirs, trackers, Path(args.out) if args.out else None,
                        progress=not args.quiet, plots_dir=Path(args.plots) if args.plots else None,
-                       threads=args.threads)
+                       threads=args.threads, starts=args.starts)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0
@@ -243,6 +260,10 @@ def add_parser(sub: Any) -> None:
                     help="search-region enhancement (seed A) for every fusion tracker that does not set "
                          "enhance.method itself (OpenCV baselines run as they are); default: each "
                          "tracker's own setting")
+    ev.add_argument("--starts", type=starts_count, default=1,
+                    help="runs per sequence: from the first box and then K-1 of OTB's spatial-robustness "
+                         "perturbations of it (shifts of 10 %% of the box, scales 0.8-1.2), scores "
+                         "averaged per sequence (default 1: one-pass evaluation)")
     ev.add_argument("--out", help="write DIR/<tracker>/<sequence>.txt predictions")
     ev.add_argument("--json", help="write the metrics table as JSON")
     ev.add_argument("--plots", help="write OTB-style success.png and precision.png to DIR")

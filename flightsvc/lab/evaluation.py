@@ -40,6 +40,8 @@ from perception.tracking import Tracker
 from perception.types import BoxPx, TrackState
 
 __all__ = [
+    "MAX_STARTS",
+    "SRE_PERTURBATIONS",
     "BestOf",
     "PairedDifference",
     "SequenceRun",
@@ -47,6 +49,7 @@ __all__ = [
     "bootstrap_ci",
     "mean_curves",
     "paired_difference",
+    "perturbed_box",
     "run_tracker",
     "write_plots",
     "write_predictions",
@@ -85,14 +88,40 @@ def _first_box(seq: Sequence) -> tuple[int, BoxPx]:
     return 0, BoxPx(x, y, w, h)
 
 
+SRE_PERTURBATIONS: tuple[tuple[float, float, float], ...] = (
+    (0.1, 0.0, 1.0), (0.0, 0.0, 0.9), (0.0, -0.1, 1.0), (0.0, 0.0, 1.1), (-0.1, 0.0, 1.0),
+    (0.0, 0.0, 0.8), (0.0, 0.1, 1.0), (0.0, 0.0, 1.2), (-0.1, -0.1, 1.0), (0.1, -0.1, 1.0),
+    (-0.1, 0.1, 1.0), (0.1, 0.1, 1.0),
+)
+"""OTB's spatial-robustness evaluation (Wu et al., CVPR 2013 / TPAMI 2015): the first box shifted
+by 10 % of its size in the eight directions, or scaled by 0.8, 0.9, 1.1, 1.2 about its centre;
+``(dx, dy, scale)``, ordered so that any first few mix shifts and scales."""
+MAX_STARTS = 1 + len(SRE_PERTURBATIONS)
+
+
+def perturbed_box(box: BoxPx, start: int) -> BoxPx:
+    """Start ``start`` of a spatial-robustness run: 0 is ``box``, ``k`` applies
+    ``SRE_PERTURBATIONS[k - 1]``."""
+    if not 0 <= start < MAX_STARTS:
+        raise ValueError(f"start must be in [0, {MAX_STARTS}), got {start}")
+    if start == 0:
+        return box
+    dx, dy, scale = SRE_PERTURBATIONS[start - 1]
+    w, h = box.w * scale, box.h * scale
+    return BoxPx(box.cx + dx * box.w - w / 2.0, box.cy + dy * box.h - h / 2.0, w, h)
+
+
 def run_tracker(
     seq: Sequence, tracker: Tracker, *, progress: Callable[[int], None] | None = None,
+    start: int = 0,
 ) -> SequenceRun:
-    """OPE: initialise from frame 0's ground truth, then update on every later frame.
+    """OPE: initialise from frame 0's ground truth (``start`` > 0: perturbed as
+    :func:`perturbed_box`), then update on every later frame.
 
     A frame whose result has no box or the ``LOST`` state is a NaN row ("no target reported").
     """
     _, init_box = _first_box(seq)
+    init_box = perturbed_box(init_box, start)
     n = len(seq)
     boxes = np.full((n, 4), np.nan)
     times: list[float] = []

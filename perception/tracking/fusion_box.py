@@ -24,7 +24,7 @@ from perception.tracking.fusion_state import FusionState, Window
 from perception.tracking.hog import cell_features
 from perception.types import BoxPx
 
-__all__ = ["box_crop", "crop_frame", "frame_branch_input", "refine_box"]
+__all__ = ["box_crop", "chroma_cells", "crop_frame", "frame_branch_input", "refine_box"]
 
 
 def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: int) -> npt.NDArray[np.float32]:
@@ -45,22 +45,42 @@ def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: in
     return out
 
 
+def chroma_cells(image: npt.NDArray[np.uint8], windows: list[Window], feat: int,
+                 weight: float) -> npt.NDArray[np.float32]:
+    """``FusionConfig.colour_weight``'s channels of a BGR ``image``: ``(S, 2, feat, feat)``."""
+    side = 2 * feat
+    out = np.empty((len(windows), 2, feat, feat), dtype=np.float32)
+    for i, win in enumerate(windows):
+        patch = cv2.warpAffine(image, patch_affine(win, side), (side, side),
+                               flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        lab = cv2.cvtColor(patch, cv2.COLOR_BGR2LAB)[..., 1:].astype(np.float32)
+        cells = lab.reshape(feat, 2, feat, 2, 2).mean(axis=(1, 3)).transpose(2, 0, 1)
+        out[i] = (cells - cells.mean(axis=(1, 2), keepdims=True)) * (weight / 16.0)
+    return out
+
+
 def frame_branch_input(image: npt.NDArray[np.uint8], windows: list[Window], config: FusionConfig,
                        feat: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """The frame branch's input for the search windows: the feature net's (``crop_px`` crops,
     :func:`frame_to_input`-scaled; ``None`` with ``frame_features = "hog"``) and the hand-made
-    features (``hog``/``both``: :func:`cell_features` of ``feat·hog_cell`` px crops, ``(S, 10,
-    feat, feat)``, times ``hog_weight`` in ``both``; ``None`` with ``"net"``)."""
+    features (``None`` if none): ``hog``/``both``: :func:`cell_features` of ``feat·hog_cell`` px
+    crops, ``(S, 10, feat, feat)``, times ``hog_weight`` in ``both``; then, for a colour frame
+    with ``colour_weight`` > 0, the two :func:`chroma_cells` channels."""
     kind = config.frame_features
-    net_in = hand = None
+    net_in = None
+    hand: list[npt.NDArray[np.float32]] = []
     if kind != "hog":
         net_in = frame_to_input(torch.from_numpy(crop_frame(image, windows, config.crop_px)))
     if kind != "net":
         cell = config.hog_cell
         crops = crop_frame(image, windows, feat * cell)[:, 0]
         weight = config.hog_weight if kind == "both" else 1.0
-        hand = torch.from_numpy((cell_features(crops, cell) * weight).astype(np.float32))
-    return net_in, hand
+        hand.append((cell_features(crops, cell) * weight).astype(np.float32))
+    if config.colour_weight > 0 and image.ndim == 3:
+        hand.append(chroma_cells(image, windows, feat, config.colour_weight))
+    if not hand:
+        return net_in, None
+    return net_in, torch.from_numpy(np.concatenate(hand, axis=1) if len(hand) > 1 else hand[0])
 
 
 def box_crop(image: npt.NDArray[np.uint8], box: BoxPx, config: BoxNetConfig) -> npt.NDArray[np.float32]:

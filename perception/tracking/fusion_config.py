@@ -315,6 +315,11 @@ class FusionConfig:
     hog_weight: Annotated[float, Range(0.0, math.inf)] = 5.0
     """Factor on the HOG channels in ``both`` (5: their energy per cell about the random net's on the
     real train split's first frames, ~0.36 against 8-20)."""
+    colour_weight: Annotated[float, Range(0.0, math.inf)] = 0.0
+    """Chroma channels for colour frames (0: none): the a*, b* of CIE Lab averaged over 2x2 px
+    cells of a ``2·feature side`` px crop, less their mean over the crop, divided by 16 (chroma
+    units) and times this, appended to the frame features (KCF/CSRT track on colour too; a gray
+    or thermal frame gets none). Needs response fusion in the combined modes, as ``hog``."""
     hog_cell: Annotated[int, Range(1, 16)] = 4
     """Cell side in crop pixels of the ``hog`` frame features (the crop is the feature side times
     this)."""
@@ -342,6 +347,9 @@ class FusionConfig:
         for name in _field_checks():
             check_option(name, getattr(self, name))
         combined = self.mode not in {"frames", "events"}
+        if self.colour_weight > 0 and self.fusion == "features" and combined:
+            raise OptionError("colour_weight", "colour_weight > 0 needs fusion=responses in the "
+                              "combined modes (feature fusion adds the branches channel by channel)")
         if self.frame_features != "net" and self.fusion == "features" and combined:
             raise OptionError("frame_features", f"frame_features={self.frame_features} needs "
                               "fusion=responses in the combined modes (feature fusion adds the "
@@ -352,8 +360,7 @@ OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({
     "dcf": ("crop_px", "padding", "min_window_px", "sigma_factor", "lam", "interp", "num_scales",
             "scale_step", "scale_penalty", "scale_interval", "aspect_step", "scale_schedule",
             "min_peak", "min_psr"),
-    "net": ("num_bins", "seed", "frame_features", "hog_cell",
-            "hog_weight"),
+    "net": ("num_bins", "seed", "frame_features", "hog_cell", "hog_weight", "colour_weight"),
     "fusion": ("frame_weight", "fusion", "ir_events", "update_ratio"),
     "box": ("box_refine", "box_rate", "box_max_step", "box_max_shift", "box_centre_authority",
             "box_authority", "box_aspect_authority", "box_aspect_probe", "box_aspect_gain"),

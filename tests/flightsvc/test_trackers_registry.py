@@ -48,7 +48,7 @@ _TODAY_BASE = {
     "enhance_method": "off", "enhance_keypoints": "events", "enhance_low_visibility": 0.5,
     "enhance_window": 7, "scale_method": "pyramid", "scale_levels": 33, "scale_ratio": 1.02,
     "scale_lr": 0.025, "scale_aspect_levels": 1, "scale_aspect_ratio": 1.04, "scale_min_margin": 0.0,
-    "frame_features": "net", "hog_cell": 4, "hog_weight": 5.0,
+    "frame_features": "net", "hog_cell": 4, "hog_weight": 5.0, "colour_weight": 0.0,
 }
 _FEATURES = {"fusion": "features"}
 _NO_BOX = {"box_refine": False}

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from perception.tracking.fusion import FusionConfig, FusionTracker, OptionError
+from perception.tracking.fusion_box import frame_branch_input
 from perception.tracking.hog import HOG_CHANNELS, cell_features
+from perception.types import BoxPx, Frame, Modality, Observation
 from tests.perception.test_fusion_tracker import _run, _sequence
 
 
@@ -55,3 +58,45 @@ def test_hand_made_features_need_response_fusion_in_the_combined_modes() -> None
     with pytest.raises(OptionError, match="fusion=responses"):
         FusionConfig(mode="combined", fusion="features", frame_features="hog")
     FusionConfig(mode="frames", fusion="features", frame_features="hog")  # one branch: no sum
+
+
+def _isoluminant_sequence(n: int = 40) -> tuple[list[Observation], list[BoxPx]]:
+    """A red/green checker square moving over a gray texture of the same luminance: invisible in
+    the gray image the feature net sees, plain in chroma."""
+    rng = np.random.default_rng(3)
+    h, w, side = 120, 160, 24
+    gray = (rng.uniform(100, 140, (h // 8, w // 8))).astype(np.float32)
+    bg = cv2.resize(gray, (w, h), interpolation=cv2.INTER_NEAREST)
+    red, green = np.array([116, 80, 200.0]), np.array([72, 170, 40.0])  # BGR, luminance ~120
+    checker = np.where((np.indices((side, side)).sum(axis=0) // 6 % 2 == 0)[..., None], red, green)
+    obs, boxes = [], []
+    for k in range(n):
+        x, y = 20 + 2 * k, round(40 + 8 * np.sin(k / 8))
+        img = np.repeat(bg[..., None], 3, axis=2)
+        img[y:y + side, x:x + side] = checker
+        obs.append(Observation(k * 33_000, Frame(k * 33_000, img.astype(np.uint8), Modality.RGB), None))
+        boxes.append(BoxPx(x, y, side, side))
+    return obs, boxes
+
+
+def test_colour_channels_track_a_target_the_gray_image_does_not_show() -> None:
+    obs, boxes = _isoluminant_sequence()
+    gray_of_target = cv2.cvtColor(obs[0].frame.image, cv2.COLOR_BGR2GRAY)[40:64, 20:44]
+    assert abs(float(gray_of_target.mean()) - 120.0) < 3.0  # really isoluminant
+    plain = _run(FusionTracker(FusionConfig(mode="frames")), obs, boxes)
+    colour = _run(FusionTracker(FusionConfig(mode="frames", colour_weight=2.0)), obs, boxes)
+    assert (colour > 0.5).mean() >= 0.9
+    assert colour.mean() > plain.mean() + 0.2
+
+
+def test_colour_channels_only_for_colour_frames() -> None:
+    obs, _ = _isoluminant_sequence(n=2)
+    cfg = FusionConfig(mode="frames", colour_weight=2.0)
+    wins = [(60.0, 60.0, 48.0, 48.0)]
+    _, hand = frame_branch_input(obs[0].frame.image, wins, cfg, 16)
+    assert hand is not None and hand.shape == (1, 2, 16, 16)
+    assert abs(float(hand.mean())) < 1e-4  # less its mean over the crop
+    gray = cv2.cvtColor(obs[0].frame.image, cv2.COLOR_BGR2GRAY)
+    assert frame_branch_input(gray, wins, cfg, 16)[1] is None
+    with pytest.raises(OptionError, match="fusion=responses"):
+        FusionConfig(mode="combined", fusion="features", colour_weight=1.0)

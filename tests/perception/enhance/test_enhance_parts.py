@@ -138,7 +138,8 @@ def test_smoothing_at_low_resolution_matches_the_full_blur() -> None:
     step = float(full.max() - full.min())
     assert float(np.abs(fast - full)[20:-20, 20:-20].max()) < 0.05 * step
     small = smooth_planes(planes[:20, :20], 5.0)  # too small to shrink: the plain blur
-    assert np.allclose(small, cv2.GaussianBlur(planes[:20, :20], (0, 0), 5.0, borderType=cv2.BORDER_REPLICATE))
+    plain = cv2.GaussianBlur(planes[:20, :20], (0, 0), 5.0, borderType=cv2.BORDER_REPLICATE)
+    assert np.allclose(small, plain)
 
 
 def test_event_harris_without_events_gives_no_points() -> None:

@@ -139,16 +139,22 @@ on real video (session 12: real check split -0.046 +- 0.013, lower on 6 of 6; re
 -0.085 +- 0.029), while it raises it on simulated targets it never saw (hdr-shift +0.069 +-
 0.020); issue 15 keeps it only if it raises both. ``box.refine=true`` brings it back."""
 
+_COLOUR = types.MappingProxyType({"colour_weight": 2.0})
+"""Chroma channels beside the frame features where the frames have colour (session 13, chosen on
+the real train split and hdr-val: real train SRE-5 success +0.070 +- 0.036, hdr-val +0.016 +-
+0.011; weights 1, 3, 4 gave +0.039, +0.048, +0.034 on real train). Not in ``fusion-star``: its
+feature fusion adds the branches channel by channel."""
+
 PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
     "csrt": TrackerPreset(opencv="csrt"),
     "kcf": TrackerPreset(opencv="kcf"),
-    "fusion": _fusion_preset("combined", trained=True, fusion="responses", **_BOX),
+    "fusion": _fusion_preset("combined", trained=True, fusion="responses", **_BOX, **_COLOUR),
     "fusion-star": _fusion_preset("combined*", trained=True, **_BOX),
-    "frames": _fusion_preset("frames", trained=True, **_BOX),
+    "frames": _fusion_preset("frames", trained=True, **_BOX, **_COLOUR),
     "events": _fusion_preset("events", trained=True, **_BOX),
-    "fusion-random": _fusion_preset("combined", trained=False, fusion="responses"),
+    "fusion-random": _fusion_preset("combined", trained=False, fusion="responses", **_COLOUR),
     "fusion-star-random": _fusion_preset("combined*", trained=False),
-    "frames-random": _fusion_preset("frames", trained=False),
+    "frames-random": _fusion_preset("frames", trained=False, **_COLOUR),
     "events-random": _fusion_preset("events", trained=False),
 })
 """The tracker names of ``--tracker`` / ``[tracker] name``."""

@@ -96,7 +96,13 @@ from perception.tracking.dcf import (
     peak_to_sidelobe,
     response_peak,
 )
-from perception.tracking.fusion_box import box_crop, crop_frame, frame_branch_input, refine_box
+from perception.tracking.fusion_box import (
+    box_crop,
+    crop_frame,
+    frame_branch_input,
+    fused_spectrum,
+    refine_box,
+)
 from perception.tracking.fusion_config import FusionConfig, OptionError, Range, TrackerMode
 from perception.tracking.fusion_net import BranchFeatures, FusionNet, NetConfig
 from perception.tracking.fusion_response import branch_response, select_branch
@@ -233,7 +239,7 @@ class FusionTracker:
             spectra["events"] = torch.fft.rfft2(feats.events * self._window)
         # Response fusion keeps no fused model, so it needs no fused spectrum either.
         if "frames" in spectra and feats.events is not None and self.config.fusion == "features":
-            spectra["fused"] = spectra["frames"] + spectra["events"]
+            spectra["fused"] = fused_spectrum(spectra["frames"], spectra["events"], feats.frames is not None)
         return spectra
 
     def _scale_ids(self, st: FusionState) -> list[int]:
@@ -279,7 +285,7 @@ class FusionTracker:
             phase = self._phase(-shift[0], -shift[1])
             parts = [part * phase for part in parts]
         if "fused" in spectra:
-            parts.append(parts[0] + parts[1])
+            parts.append(fused_spectrum(parts[0], parts[1], self.config.frame_features != "hog"))
             names.append("fused")
         empty = False
         for name, zf in zip(names, parts, strict=True):

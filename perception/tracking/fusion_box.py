@@ -24,7 +24,7 @@ from perception.tracking.fusion_state import FusionState, Window
 from perception.tracking.hog import cell_features
 from perception.types import BoxPx
 
-__all__ = ["box_crop", "chroma_cells", "crop_frame", "frame_branch_input", "refine_box"]
+__all__ = ["box_crop", "chroma_cells", "crop_frame", "frame_branch_input", "fused_spectrum", "refine_box"]
 
 
 def crop_frame(image: npt.NDArray[np.uint8], windows: list[Window], out_size: int) -> npt.NDArray[np.float32]:
@@ -81,6 +81,18 @@ def frame_branch_input(image: npt.NDArray[np.uint8], windows: list[Window], conf
     if not hand:
         return net_in, None
     return net_in, torch.from_numpy(np.concatenate(hand, axis=1) if len(hand) > 1 else hand[0])
+
+
+def fused_spectrum(frames: torch.Tensor, events: torch.Tensor, net: bool) -> torch.Tensor:
+    """Feature fusion's spectrum (or model): with the feature net's frame channels (``net``: the
+    frame branch's first ones, as many as the event branch's) those plus the event branch's,
+    channel by channel, then the frame branch's hand-made channels (HOG, chroma) as they are;
+    without (``frame_features = "hog"``) the event channels and then the hand-made ones."""
+    if not net:
+        return torch.cat([events, frames], dim=1)
+    n = events.shape[1]
+    summed = frames[:, :n] + events
+    return summed if frames.shape[1] == n else torch.cat([summed, frames[:, n:]], dim=1)
 
 
 def box_crop(image: npt.NDArray[np.uint8], box: BoxPx, config: BoxNetConfig) -> npt.NDArray[np.float32]:

@@ -310,8 +310,8 @@ class FusionConfig:
     orientation bins + mean intensity, the features KCF/DSST/CSRT use) of a
     ``feature side · hog_cell`` px crop of the same window; nothing learned, nothing fitted to the
     simulator. ``both``: the two stacked along the channels, the HOG ones times ``hog_weight``.
-    ``hog`` and ``both`` need response fusion (``fusion.fusion=responses``) in the combined modes:
-    feature fusion sums the two branches channel by channel."""
+    Feature fusion adds the event branch to the net's channels and passes the HOG ones through
+    (:func:`~perception.tracking.fusion_box.fused_spectrum`)."""
     hog_weight: Annotated[float, Range(0.0, math.inf)] = 5.0
     """Factor on the HOG channels in ``both`` (5: their energy per cell about the random net's on the
     real train split's first frames, ~0.36 against 8-20)."""
@@ -319,7 +319,8 @@ class FusionConfig:
     """Chroma channels for colour frames (0: none): the a*, b* of CIE Lab averaged over 2x2 px
     cells of a ``2·feature side`` px crop, less their mean over the crop, divided by 16 (chroma
     units) and times this, appended to the frame features (KCF/CSRT track on colour too; a gray
-    or thermal frame gets none). Needs response fusion in the combined modes, as ``hog``."""
+    or thermal frame gets none). The presets ``fusion`` and ``frames`` use 2
+    (``flightsvc.trackers``)."""
     hog_cell: Annotated[int, Range(1, 16)] = 4
     """Cell side in crop pixels of the ``hog`` frame features (the crop is the feature side times
     this)."""
@@ -346,14 +347,6 @@ class FusionConfig:
         ``Literal``) and its rule (:func:`check_option`); raises :class:`OptionError`."""
         for name in _field_checks():
             check_option(name, getattr(self, name))
-        combined = self.mode not in {"frames", "events"}
-        if self.colour_weight > 0 and self.fusion == "features" and combined:
-            raise OptionError("colour_weight", "colour_weight > 0 needs fusion=responses in the "
-                              "combined modes (feature fusion adds the branches channel by channel)")
-        if self.frame_features != "net" and self.fusion == "features" and combined:
-            raise OptionError("frame_features", f"frame_features={self.frame_features} needs "
-                              "fusion=responses in the combined modes (feature fusion adds the "
-                              "branches channel by channel)")
 
 
 OPTION_GROUPS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({

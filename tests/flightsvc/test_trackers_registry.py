@@ -53,15 +53,17 @@ _TODAY_BASE = {
 _FEATURES = {"fusion": "features"}
 _NO_BOX = {"box_refine": False}
 """Session 12: the trained presets report the DCF's box (the box net hurt on real video)."""
+_COLOUR = {"colour_weight": 2.0}
+"""Session 13: chroma channels for colour frames in the response-fusion and frames presets."""
 TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {
     # name: (FusionConfig as a dict, whether the built tracker has the box net)
-    "fusion": ({**_TODAY_BASE, **_NO_BOX}, False),
+    "fusion": ({**_TODAY_BASE, **_NO_BOX, **_COLOUR}, False),
     "fusion-star": ({**_TODAY_BASE, **_FEATURES, **_NO_BOX, "mode": "combined*"}, False),
-    "frames": ({**_TODAY_BASE, **_FEATURES, **_NO_BOX, "mode": "frames"}, False),
+    "frames": ({**_TODAY_BASE, **_FEATURES, **_NO_BOX, **_COLOUR, "mode": "frames"}, False),
     "events": ({**_TODAY_BASE, **_FEATURES, **_NO_BOX, "mode": "events"}, False),
-    "fusion-random": (_TODAY_BASE, False),
+    "fusion-random": ({**_TODAY_BASE, **_COLOUR}, False),
     "fusion-star-random": ({**_TODAY_BASE, **_FEATURES, "mode": "combined*"}, False),
-    "frames-random": ({**_TODAY_BASE, **_FEATURES, "mode": "frames"}, False),
+    "frames-random": ({**_TODAY_BASE, **_FEATURES, **_COLOUR, "mode": "frames"}, False),
     "events-random": ({**_TODAY_BASE, **_FEATURES, "mode": "events"}, False),
 }
 TODAY_OPENCV = {"csrt": "opencv-csrt", "kcf": "opencv-kcf"}
@@ -315,7 +317,7 @@ def test_effective_options_are_nested_and_valid_again() -> None:
     expected = {k: v for k, v in _TODAY_BASE.items() if k != "mode"}
     by_field = {f: flat[f"{g}.{f.removeprefix(g + '_')}"]
                 for g, fields in OPTION_GROUPS.items() for f in fields}
-    assert by_field == {**expected, **_NO_BOX, "interp": 0.02}
+    assert by_field == {**expected, **_NO_BOX, **_COLOUR, "interp": 0.02}
     assert opts["longterm"]["enabled"] is False  # LONGTERM_BY_DEFAULT
     assert effective_tracker_options("frames:longterm.enabled=true")["longterm"]["enabled"] is True
     assert effective_tracker_options("frames", {"crop_px": 96})["dcf"]["crop_px"] == 96

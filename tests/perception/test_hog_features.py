@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from perception.tracking.fusion import FusionConfig, FusionTracker, OptionError
-from perception.tracking.fusion_box import frame_branch_input
+from perception.tracking.fusion import FusionConfig, FusionTracker
+from perception.tracking.fusion_box import frame_branch_input, fused_spectrum
 from perception.tracking.hog import HOG_CHANNELS, cell_features
 from perception.types import BoxPx, Frame, Modality, Observation
 from tests.perception.test_fusion_tracker import _run, _sequence
@@ -54,10 +54,21 @@ def test_tracker_on_hand_made_frame_features_follows_the_target(mode: str, featu
     assert tracker.confidence.psr > 5.0
 
 
-def test_hand_made_features_need_response_fusion_in_the_combined_modes() -> None:
-    with pytest.raises(OptionError, match="fusion=responses"):
-        FusionConfig(mode="combined", fusion="features", frame_features="hog")
-    FusionConfig(mode="frames", fusion="features", frame_features="hog")  # one branch: no sum
+@pytest.mark.parametrize("features", ["hog", "both"])
+def test_feature_fusion_passes_the_hand_made_channels_through(features: str) -> None:
+    obs, boxes = _sequence()
+    tracker = FusionTracker(FusionConfig(mode="combined*", fusion="features",
+                                         frame_features=features))  # type: ignore[arg-type]
+    assert (_run(tracker, obs, boxes) > 0.5).mean() >= 0.9
+
+
+def test_fused_spectrum_adds_the_net_channels_and_appends_the_rest() -> None:
+    frames, events = torch.randn(2, 5, 4, 3), torch.randn(2, 3, 4, 3)
+    fused = fused_spectrum(frames, events, net=True)
+    assert torch.equal(fused[:, :3], frames[:, :3] + events)
+    assert torch.equal(fused[:, 3:], frames[:, 3:])
+    assert torch.equal(fused_spectrum(frames[:, :3], events, net=True), frames[:, :3] + events)
+    assert torch.equal(fused_spectrum(frames, events, net=False), torch.cat([events, frames], dim=1))
 
 
 def _isoluminant_sequence(n: int = 40) -> tuple[list[Observation], list[BoxPx]]:
@@ -87,6 +98,8 @@ def test_colour_channels_track_a_target_the_gray_image_does_not_show() -> None:
     colour = _run(FusionTracker(FusionConfig(mode="frames", colour_weight=2.0)), obs, boxes)
     assert (colour > 0.5).mean() >= 0.9
     assert colour.mean() > plain.mean() + 0.2
+    star = FusionTracker(FusionConfig(mode="combined*", fusion="features", colour_weight=2.0))
+    assert (_run(star, obs, boxes) > 0.5).mean() >= 0.9  # no events here: the frame branch's model
 
 
 def test_colour_channels_only_for_colour_frames() -> None:
@@ -98,5 +111,3 @@ def test_colour_channels_only_for_colour_frames() -> None:
     assert abs(float(hand.mean())) < 1e-4  # less its mean over the crop
     gray = cv2.cvtColor(obs[0].frame.image, cv2.COLOR_BGR2GRAY)
     assert frame_branch_input(gray, wins, cfg, 16)[1] is None
-    with pytest.raises(OptionError, match="fusion=responses"):
-        FusionConfig(mode="combined", fusion="features", colour_weight=1.0)

@@ -53,9 +53,11 @@ def chroma_cells(image: npt.NDArray[np.uint8], windows: list[Window], feat: int,
     for i, win in enumerate(windows):
         patch = cv2.warpAffine(image, patch_affine(win, side), (side, side),
                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        lab = cv2.cvtColor(patch, cv2.COLOR_BGR2LAB)[..., 1:].astype(np.float32)
-        cells = lab.reshape(feat, 2, feat, 2, 2).mean(axis=(1, 3)).transpose(2, 0, 1)
-        out[i] = (cells - cells.mean(axis=(1, 2), keepdims=True)) * (weight / 16.0)
+        lab = cv2.cvtColor(patch, cv2.COLOR_BGR2LAB).astype(np.float32)
+        cells = cv2.resize(lab, (feat, feat), interpolation=cv2.INTER_AREA)  # 2x2 px means
+        mean = cv2.mean(cells)
+        for c in (0, 1):
+            out[i, c] = (cells[..., c + 1] - np.float32(mean[c + 1])) * np.float32(weight / 16.0)
     return out
 
 

@@ -251,8 +251,9 @@ def add_parser(sub: Any) -> None:
                     help="sequence dirs/videos in any supported layout, or parents holding many")
     ev.add_argument("--tracker", action="append", type=tracker_spec, metavar="TRACKER",
                     help=f"tracker to run (repeatable; default {DEFAULT_TRACKER}): fusion, fusion-star, "
-                         "csrt, kcf, frames, events, or a *-random variant (the fusion ones inside the "
-                         "long-term layer); NAME:group.key=value,... sets options of the groups dcf, "
+                         "frames, events, a *-random variant, or OpenCV's csrt, kcf (with its failure test) "
+                         "and kcf-paper (KCF as published: a box every frame); "
+                         "NAME:group.key=value,... sets options of the groups dcf, "
                          "net, fusion, scale, box, enhance, longterm, e.g. "
                          "fusion:dcf.interp=0.02,longterm.enabled=false "
                          "(`flightsvc config show --tracker NAME` lists them all)")

@@ -13,8 +13,9 @@ seeded random init and no box net, kept for the trained-vs-random comparison. Wi
 ``longterm.enabled=true`` a fusion entry runs inside the long-term layer
 (:class:`~perception.tracking.longterm.LongTermTracker`: LOST with no box while the target is
 gone, REDETECTED when found again); off by default until it stops costing accuracy where nothing
-is lost (:data:`~flightsvc.trackers.options.LONGTERM_BY_DEFAULT`). ``csrt`` and ``kcf`` are
-OpenCV's trackers alone (named baselines).
+is lost (:data:`~flightsvc.trackers.options.LONGTERM_BY_DEFAULT`). ``csrt``, ``kcf`` and ``kcf-paper`` are
+OpenCV's trackers alone (named baselines; ``kcf-paper`` without OpenCV's failure test, as
+published: :mod:`perception.tracking.opencv`).
 
 Options (``--tracker NAME:group.key=value,...`` or the config's ``[tracker.options.GROUP]``
 tables) are nested by group, ``dcf``, ``net``, ``fusion``, ``box`` (the
@@ -123,7 +124,7 @@ class TrackerPreset:
     :class:`~perception.tracking.fusion.FusionConfig` defaults, with the shipped trained nets
     (``trained``) or the seeded random init and no box net."""
 
-    opencv: Literal["csrt", "kcf"] | None = None
+    opencv: Literal["csrt", "kcf", "kcf-paper"] | None = None
     mode: TrackerMode = "combined"
     trained: bool = False
     settings: Mapping[str, object] = field(default_factory=lambda: types.MappingProxyType({}))
@@ -148,6 +149,7 @@ feature fusion adds the branches channel by channel."""
 PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
     "csrt": TrackerPreset(opencv="csrt"),
     "kcf": TrackerPreset(opencv="kcf"),
+    "kcf-paper": TrackerPreset(opencv="kcf-paper"),
     "fusion": _fusion_preset("combined", trained=True, fusion="responses", **_BOX, **_COLOUR),
     "fusion-star": _fusion_preset("combined*", trained=True, **_BOX),
     "frames": _fusion_preset("frames", trained=True, **_BOX, **_COLOUR),

@@ -2,7 +2,13 @@
 
 Needs ``opencv-contrib-python-headless`` (CSRT, KCF and ``cv2.legacy`` live only in contrib; see
 ``TRACKING.md`` §4). Created as ``cv2.TrackerCSRT.create()``, ``cv2.TrackerKCF.create()`` and
-``cv2.legacy.TrackerMOSSE_create()`` with OpenCV's default parameters.
+``cv2.legacy.TrackerMOSSE_create()`` with OpenCV's default parameters; ``kcf-paper`` is KCF as
+published (Henriques et al., TPAMI 2015): a box on every frame. OpenCV's KCF adds a failure test
+(``detect_thresh`` 0.5: a response peak below it returns not-found and neither moves the box nor
+learns), which on OTB Crossing fires on frame 11 and then on 109 of 119 frames, the box left
+where the pedestrian was (mean IoU 0.09; with the test off 0.63, session 13). ``kcf`` keeps
+the test, so the service and the long-term layer hear of a loss; ``kcf-paper`` is the baseline
+to compare trackers against.
 
 Conventions:
 
@@ -35,7 +41,7 @@ from perception.types import BoxPx, Observation, TrackResult, TrackState
 
 __all__ = ["MIN_INIT_SIZE_PX", "OpenCVKind", "OpenCVTracker", "available_kinds"]
 
-OpenCVKind = Literal["csrt", "kcf", "mosse"]
+OpenCVKind = Literal["csrt", "kcf", "kcf-paper", "mosse"]
 MIN_INIT_SIZE_PX: Final[int] = 2
 """Smallest init box side in pixels (after clipping and rounding) that is accepted."""
 
@@ -58,7 +64,7 @@ def available_kinds() -> tuple[OpenCVKind, ...]:
     if hasattr(cv2, "TrackerCSRT"):
         kinds.append("csrt")
     if hasattr(cv2, "TrackerKCF"):
-        kinds.append("kcf")
+        kinds += ["kcf", "kcf-paper"]
     if hasattr(getattr(cv2, "legacy", None), "TrackerMOSSE_create"):
         kinds.append("mosse")
     return tuple(kinds)
@@ -74,6 +80,10 @@ def _create(kind: OpenCVKind) -> _CvTracker:
         tracker: _CvTracker = cv2.TrackerCSRT.create()
     elif kind == "kcf":
         tracker = cv2.TrackerKCF.create()
+    elif kind == "kcf-paper":
+        params = cv2.TrackerKCF.Params()
+        params.detect_thresh = 0.0  # no failure test: the peak is always the target
+        tracker = cv2.TrackerKCF.create(params)
     else:
         # cv2's bundled stubs omit the legacy factory functions.
         tracker = cv2.legacy.TrackerMOSSE_create()  # type: ignore[attr-defined]
@@ -112,7 +122,7 @@ def _init_rect(box: BoxPx, width: int, height: int) -> tuple[int, int, int, int]
 class OpenCVTracker:
     """One of OpenCV's CSRT / KCF / MOSSE trackers behind the :class:`Tracker` protocol.
 
-    ``name`` is ``"opencv-csrt"``, ``"opencv-kcf"`` or ``"opencv-mosse"``. Call
+    ``name`` is ``"opencv-"`` and the kind (``"opencv-csrt"``, ``"opencv-kcf-paper"``, ...). Call
     :meth:`initialize` before :meth:`update`; calling :meth:`initialize` again restarts the
     tracker from scratch (a fresh OpenCV object).
     """

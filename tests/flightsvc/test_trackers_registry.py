@@ -66,7 +66,7 @@ TODAY_PRESETS: dict[str, tuple[dict[str, object], bool]] = {
     "frames-random": ({**_TODAY_BASE, **_FEATURES, **_COLOUR, "mode": "frames"}, False),
     "events-random": ({**_TODAY_BASE, **_FEATURES, "mode": "events"}, False),
 }
-TODAY_OPENCV = {"csrt": "opencv-csrt", "kcf": "opencv-kcf"}
+TODAY_OPENCV = {"csrt": "opencv-csrt", "kcf": "opencv-kcf", "kcf-paper": "opencv-kcf-paper"}
 
 
 def _local(tracker: Tracker) -> FusionTracker:

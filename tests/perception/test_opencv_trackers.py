@@ -82,7 +82,7 @@ def test_contrib_trackers_available() -> None:
     assert {"csrt", "kcf"} <= set(available_kinds())
 
 
-@pytest.mark.parametrize("kind", ["csrt", "kcf"])
+@pytest.mark.parametrize("kind", ["csrt", "kcf", "kcf-paper"])
 def test_tracks_moving_textured_square(kind: str, scene: Scene) -> None:
     ious = run(kind, scene, as_gray=False)
     assert np.mean(np.array(ious) > 0.5) >= 0.9
@@ -123,6 +123,8 @@ def test_target_leaving_the_image(kind: str) -> None:
     assert all(r.state is TrackState.TRACKING for r in results[:10])
     if kind == "kcf":
         assert results[-1].state is TrackState.LOST
+    if kind == "kcf-paper":  # no failure test: a box on every frame, as published
+        assert all(r.state is TrackState.TRACKING for r in results)
     # CSRT has no real failure test and keeps a (clipped) box at the border: not checked.
 
 

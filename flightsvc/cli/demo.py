@@ -108,7 +108,7 @@ def _demo_suite(args: argparse.Namespace, out: Path) -> None:
         print(f"    {s.name}: {s.frames} frames, {s.events:,} events, {s.seconds:.1f} s")
     print("3/3 tracking it with the fusion tracker (frames + events) and the OpenCV baselines, "
           "scoring, previews...")
-    result_eval = evaluate([out / "smoke" / s.name for s in stats], ["fusion", "csrt", "kcf"],
+    result_eval = evaluate([out / "smoke" / s.name for s in stats], ["fusion", "csrt", "kcf-paper"],
                             out / "tracks", progress=not args.quiet)
     (out / "eval.json").write_text(json.dumps(result_eval, indent=2) + "\n", encoding="utf-8")
     for s in stats:

@@ -42,7 +42,7 @@ from perception.enhance.visibility import Region, crop_gray, select_pairs, visib
 from perception.tracking.fusion_config import EnhanceMethod, KeypointGuide
 from perception.types import BoxPx, Frame, Observation
 
-__all__ = ["EnhanceConfig", "Enhancement", "RegionEnhancer", "WindowPair", "net_input"]
+__all__ = ["EnhanceConfig", "Enhancement", "RegionEnhancer", "WindowPair", "net_input", "paste_luma"]
 
 F32 = npt.NDArray[np.float32]
 
@@ -236,7 +236,7 @@ class RegionEnhancer:
             return obs
         self.last = Enhancement(region, ref_t, n_kp, current, after, rel, (time.perf_counter() - start) * 1e3)
         self.enhanced_frames += 1
-        return replace(obs, frame=replace(frame, image=_paste(frame.image, region, after)))
+        return replace(obs, frame=replace(frame, image=paste_luma(frame.image, region, after)))
 
     def _keypoints(self, obs: Observation, region: Region, ref: _Seen, ref_index: int) -> KeyPoints:
         """Key points in ``region``'s coordinates, found over the larger alignment region around it
@@ -280,8 +280,15 @@ class RegionEnhancer:
         return np.asarray(np.clip(out, 0.0, 1.0), np.float32)
 
 
-def _paste(image: npt.NDArray[np.uint8], region: Region, crop: F32) -> npt.NDArray[np.uint8]:
+def paste_luma(image: npt.NDArray[np.uint8], region: Region, crop: F32) -> npt.NDArray[np.uint8]:
+    """``image`` with ``region`` given the repaired gray ``crop`` (0..1): a colour frame keeps its
+    chroma there (the luma Y of YCrCb replaced, Cr/Cb kept), so a tracker on colour still sees it."""
     out = image.copy()
     u8 = np.clip(crop * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    out[region.slices] = u8[..., None] if out.ndim == 3 else u8
+    if out.ndim == 2:
+        out[region.slices] = u8
+        return out
+    ycc = cv2.cvtColor(np.ascontiguousarray(out[region.slices]), cv2.COLOR_BGR2YCrCb)
+    ycc[..., 0] = u8
+    out[region.slices] = cv2.cvtColor(ycc, cv2.COLOR_YCrCb2BGR)
     return out

@@ -9,6 +9,7 @@ import pytest
 from perception.enhance.align import align_reference, keypoint_map
 from perception.enhance.classical import classical_enhance, match_histogram, smooth_planes
 from perception.enhance.keypoints import KeyPoints, event_harris, events_in, random_events, rgb_harris
+from perception.enhance.region import paste_luma
 from perception.enhance.visibility import Region, crop_gray, select_pairs, visibility
 from perception.events import make_events
 
@@ -205,3 +206,22 @@ def test_classical_repair_brings_a_dark_crop_to_the_reference_and_fills_clipped_
     assert _psnr(classical_enhance(white, confident), tex) > 25  # clipped white: the reference fills it
     fallback = classical_enhance(dark, None)  # no reference: CLAHE
     assert visibility(fallback) > visibility(dark)
+
+
+def test_a_repaired_region_keeps_the_colour_of_a_colour_frame() -> None:
+    rng = np.random.default_rng(5)
+    image = rng.integers(40, 200, (60, 80, 3), dtype=np.uint8)
+    region = Region(10, 20, 30, 25)
+    crop = rng.uniform(0.2, 0.8, (25, 30)).astype(np.float32)
+    out = paste_luma(image, region, crop)
+    assert np.array_equal(out[:20], image[:20]) and np.array_equal(out[:, 40:], image[:, 40:])
+    luma = cv2.cvtColor(out, cv2.COLOR_BGR2GRAY)[region.slices].astype(np.float32) / 255.0
+    err = np.abs(luma - crop)
+    assert float(np.median(err)) < 1.5 / 255  # the repaired brightness (where the colour's gamut
+    assert float(err.mean()) < 3.0 / 255  # allows it: saturated colours clip)
+    before = cv2.cvtColor(image, cv2.COLOR_BGR2YCrCb)[region.slices][..., 1:].astype(np.int16)
+    after = cv2.cvtColor(out, cv2.COLOR_BGR2YCrCb)[region.slices][..., 1:].astype(np.int16)
+    inside = (luma > 0.3) & (luma < 0.7)  # away from the gamut's clipping
+    assert np.abs(after - before)[inside].mean() < 2.0  # ... and the frame's chroma
+    gray = paste_luma(image[..., 0].copy(), region, crop)
+    assert np.array_equal(gray[region.slices], np.clip(crop * 255 + 0.5, 0, 255).astype(np.uint8))

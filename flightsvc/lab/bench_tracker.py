@@ -119,20 +119,27 @@ class _Stream:
         cy = cfg.height / 2 + ay * np.sin(wy * k + 0.5)
         return float(cx), float(cy)
 
-    def step(self, k: int) -> tuple[Observation, BoxPx]:
-        cfg = self.cfg
+    def _render(self, k: int) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float64], int, int]:
+        """The BGR frame at step ``k``, its log intensity and the target's top-left corner."""
         cx, cy = self.position(k)
-        side = cfg.target_px
+        side = self.cfg.target_px
         x0, y0 = round(cx - side / 2), round(cy - side / 2)
         img = self.bg.copy()
         img[y0:y0 + side, x0:x0 + side] = self.tgt
         bgr = (img * 255.0).astype(np.uint8)
         gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255.0
-        log_img = np.log(gray + 1e-3)
+        return bgr, np.log(gray + 1e-3), x0, y0
+
+    def step(self, k: int) -> tuple[Observation, BoxPx]:
+        cfg = self.cfg
+        side = cfg.target_px
+        bgr, log_img, x0, y0 = self._render(k)
         t1 = (k + 1) * self.dt_us
         t0 = t1 - self.dt_us
         if self.prev_log is None:
-            self.prev_log = log_img
+            # The first packet holds the motion since the step before it, as a running event
+            # camera's would when the track starts (not noise alone).
+            self.prev_log = self._render(k - 1)[1]
         diff = log_img - self.prev_log
         self.prev_log = log_img
         counts = np.floor(np.abs(diff) / cfg.contrast_threshold).astype(np.int64)

@@ -225,7 +225,10 @@ class FusionTracker:
             t_range = (events.t0_us, max(events.t0_us, events.t1_us - 1))
             vox = voxel_patch(events.events, events.width, events.height, windows, crop,
                               num_bins=self.config.num_bins, t_range=t_range)
-            voxels_t = torch.from_numpy(vox)
+            # No event in any window (e.g. the first frame of a recording, whose packet is empty):
+            # the event branch has nothing to match or learn, so it sits this step out; a learned
+            # net's biases would otherwise turn the zero grid into a template of nothing.
+            voxels_t = torch.from_numpy(vox) if vox.any() else None
             self.last_phase_ms["voxelise"] = (self.last_phase_ms.get("voxelise", 0.0)
                                               + (time.perf_counter() - t0) * 1e3)
         feats = (self.net(frames_t, voxels_t, self._p) if frames_t is not None or voxels_t is not None
@@ -274,9 +277,9 @@ class FusionTracker:
                shift: tuple[float, float], lr: float) -> None:
         """Linear-interpolation update (eq. 15) of every branch model present in ``spectra``.
 
-        A branch whose features are (numerically) zero, e.g. an empty event window at
-        initialisation, is skipped so it cannot become an all-zero template; the fused model is
-        then skipped too, so it is never a frames-only template in disguise.
+        A branch whose features are (numerically) zero is skipped so it cannot become an all-zero
+        template; the fused model is then skipped too, so it is never a frames-only template in
+        disguise. (An empty event window never gets here: :meth:`_features` drops it.)
         """
         candidates: tuple[Branch, ...] = ("frames", "events")
         names: list[Branch] = [name for name in candidates if name in spectra]

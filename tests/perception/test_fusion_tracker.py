@@ -275,6 +275,44 @@ def test_bench_smoke() -> None:
         run_tracker_bench(BenchConfig(trackers=("fusion",), options={"crop_px": 2}))
 
 
+def test_bench_stream_starts_with_the_motion_an_event_camera_would_have_seen() -> None:
+    """The bench's first packet holds the target's edges (not noise alone): an events-only
+    tracker initialised on it has something to learn, as after a real tracking command."""
+    from flightsvc.lab.bench_tracker import BenchConfig, _Stream
+
+    cfg = BenchConfig(width=320, height=240, events_per_s=0.0)  # signal events only
+    obs, box = _Stream(cfg).step(0)
+    ev = obs.events
+    assert ev is not None and ev.events.size > 0
+    inside = ((ev.events["x"] >= box.x - 4) & (ev.events["x"] < box.x + box.w + 4)
+              & (ev.events["y"] >= box.y - 4) & (ev.events["y"] < box.y + box.h + 4))
+    assert inside.mean() > 0.9
+
+
+def test_an_empty_event_window_is_not_learned_even_by_a_net_with_biases() -> None:
+    """A first packet without events (as in every recorded sequence) gives the event branch no
+    template, even where a net's biases would turn zero voxels into features; the events-only
+    tracker learns at the first packet with events and then follows the target."""
+    from perception.tracking.fusion_net import NetConfig
+
+    net = FusionNet(NetConfig(), seed=0).eval()
+    with torch.no_grad():
+        for name, param in net.named_parameters():
+            if name.endswith(".bias"):
+                param.fill_(0.05)
+        assert float(net(None, torch.zeros(1, 5, 64, 64)).events.abs().max()) > 0.0  # type: ignore[union-attr]
+    obs, boxes = _sequence(n=40)
+    assert obs[0].events is not None and obs[0].events.events.size == 0
+    tracker = FusionTracker(FusionConfig(mode="events"), net=net)
+    tracker.initialize(obs[0], boxes[0])
+    assert tracker._state is not None and "events" not in tracker._state.models
+    first = tracker.update(obs[1])
+    assert first.state is TrackState.COASTING and "events" in tracker._state.models
+    ious = [iou(r.box, b) if (r := tracker.update(o)).box is not None else 0.0
+            for o, b in zip(obs[2:], boxes[2:], strict=True)]
+    assert np.mean(ious) > 0.5
+
+
 def test_augmentations() -> None:
     frames, voxels = toy_triplets(np.random.default_rng(3), 2, size=32)
     frames.flags.writeable = False

@@ -94,6 +94,7 @@ LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxy
     "agree": (("switcher", "agree"), bool),
     "unsure_score": (("switcher", "unsure_score"), Annotated[float, Range(0.0, 1.0)]),
     "unsure_psr": (("switcher", "unsure_psr"), Annotated[float, Range(0.0, 1000.0)]),
+    "unsure_both": (("switcher", "unsure_both"), bool),
     "learn_similarity": (("gate", "min_similarity"), _Similarity),
     "accept_similarity": (("accept_similarity",), _Similarity),
     "redetect_interval": (("redetect_interval",), _Count),
@@ -106,7 +107,7 @@ LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxy
 gate's) and ``accept_similarity`` (seed C's ``t^S``) are in the verifier's units (NCC: -1..1, the
 net: 0..1) and default to the chosen verifier's own (``SimilarityThresholds``), as does ``agree``
 (a low similarity counts only when the local tracker is unsure too: its score below
-``unsure_score`` or its PSR below ``unsure_psr``);
+``unsure_score`` or its PSR below ``unsure_psr``; with ``unsure_both`` both);
 ``redetect_interval`` frames between re-detection passes while
 searching, ``coast_frames`` low frames reported COASTING before LOST; ``cme``, ``reposition``
 (``reposition_px``: least box-edge motion, pixels) and ``veto_local`` switch camera-motion

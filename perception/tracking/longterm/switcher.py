@@ -59,6 +59,9 @@ class SwitcherConfig:
     unsure_psr: float = 8.0
     """With ``agree``: the local tracker is unsure below this score or this PSR (these sit above
     ``min_score`` / ``min_psr``, which make a low frame on their own)."""
+    unsure_both: bool = False
+    """With ``agree``: the local tracker is unsure only when its score *and* its PSR are below
+    ``unsure_score`` / ``unsure_psr`` (a tracker that reports no PSR: its score alone)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 1:
@@ -94,7 +97,11 @@ def is_low(evidence: Evidence, config: SwitcherConfig) -> bool:
         return False
     if not config.agree:
         return True
-    return _below(evidence.score, config.unsure_score) or (psr is not None and _below(psr, config.unsure_psr))
+    low_score = _below(evidence.score, config.unsure_score)
+    if psr is None:
+        return low_score
+    low_psr = _below(psr, config.unsure_psr)
+    return (low_score and low_psr) if config.unsure_both else (low_score or low_psr)
 
 
 def advance(state: SwitcherState, evidence: Evidence, config: SwitcherConfig) -> SwitcherState:

@@ -65,6 +65,23 @@ def test_agree_needs_the_verifier_and_an_unsure_local_tracker(evidence: Evidence
         assert is_low(evidence, SW)
 
 
+BOTH = SwitcherConfig(agree=True, unsure_both=True)
+
+
+@pytest.mark.parametrize(("evidence", "low"), [
+    (Evidence(0.6, 5.0, 0.0), False),               # the DCF still scores well: a shadow fooled the verifier
+    (Evidence(0.25, 11.0, 0.0), False),             # the DCF's response is still sharp
+    (Evidence(0.25, 5.0, 0.0), True),               # both unsure, and the verifier agrees
+    (Evidence(0.25, None, 0.0), True),              # no PSR: the score alone decides
+    (Evidence(0.6, None, 0.0), False),
+    (Evidence(0.05, 20.0, 0.9), True),              # the DCF alone still makes a low frame
+])
+def test_unsure_both_needs_a_low_score_and_a_low_psr(evidence: Evidence, low: bool) -> None:
+    assert is_low(evidence, BOTH) is low
+    if low:  # stricter than agree: what it calls low, agree calls low too
+        assert is_low(evidence, AGREE)
+
+
 def test_uncertain_after_patience_consecutive_low_frames() -> None:
     state = SwitcherState()
     for n in range(1, SW.patience):

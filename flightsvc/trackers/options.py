@@ -98,6 +98,7 @@ LONGTERM_OPTIONS: Mapping[str, tuple[tuple[str, ...], Any]] = types.MappingProxy
     "learn_similarity": (("gate", "min_similarity"), _Similarity),
     "accept_similarity": (("accept_similarity",), _Similarity),
     "redetect_interval": (("redetect_interval",), _Count),
+    "resume_frames": (("resume_frames",), Annotated[int, Range(0, 10_000)]),
     "use_events": (("use_events",), bool),
 })
 """``longterm`` option → (its attribute path in ``LongTermConfig``; ``()``: ``enabled`` and
@@ -109,7 +110,8 @@ net: 0..1) and default to the chosen verifier's own (``SimilarityThresholds``), 
 (a low similarity counts only when the local tracker is unsure too: its score below
 ``unsure_score`` or its PSR below ``unsure_psr``; with ``unsure_both`` both);
 ``redetect_interval`` frames between re-detection passes while
-searching, ``coast_frames`` low frames reported COASTING before LOST; ``cme``, ``reposition``
+searching, ``resume_frames`` sure local frames that end a search without re-detection (0:
+off), ``coast_frames`` low frames reported COASTING before LOST; ``cme``, ``reposition``
 (``reposition_px``: least box-edge motion, pixels) and ``veto_local`` switch camera-motion
 estimation, moving the local tracker's search by it and vetoing its model update on low frames
 (``LongTermConfig`` docstrings)."""

@@ -188,13 +188,14 @@ def test_longterm_options_reach_the_layer() -> None:
                            "longterm.accept_similarity=0.7,longterm.redetect_interval=3,longterm.cme=false,"
                            "longterm.reposition=false,longterm.reposition_px=4,longterm.veto_local=false,"
                            "longterm.use_events=false,longterm.agree=true,longterm.unsure_score=0.4,"
-                           "longterm.unsure_psr=6,longterm.unsure_both=true")
+                           "longterm.unsure_psr=6,longterm.unsure_both=true,longterm.resume_frames=4")
     assert isinstance(tracker, LongTermTracker)
     base = LongTermConfig().with_thresholds(NetVerifier.thresholds)
     expected = dataclasses.replace(
         base, switcher=dataclasses.replace(base.switcher, patience=7, agree=True, unsure_score=0.4,
                                            unsure_psr=6.0, unsure_both=True), coast_frames=2,
-        accept_similarity=0.7, redetect_interval=3, cme=False, reposition=False, reposition_px=4.0,
+        accept_similarity=0.7, redetect_interval=3, resume_frames=4, cme=False, reposition=False,
+        reposition_px=4.0,
         veto_local=False, use_events=False)
     assert tracker.config == expected
     assert not _local(tracker).defer_learning  # veto_local=false leaves the model update alone
@@ -210,6 +211,7 @@ def test_longterm_options_reach_the_layer() -> None:
                          "unsure_score": d.switcher.unsure_score, "unsure_psr": d.switcher.unsure_psr,
                          "unsure_both": d.switcher.unsure_both, "learn_similarity": d.gate.min_similarity,
                          "accept_similarity": d.accept_similarity, "redetect_interval": d.redetect_interval,
+                         "resume_frames": d.resume_frames,
                          "use_events": d.use_events}
     assert effective == effective_tracker_options("fusion:longterm.verifier=net")["longterm"]
 

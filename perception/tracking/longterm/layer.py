@@ -51,7 +51,6 @@ import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -60,6 +59,7 @@ import numpy.typing as npt
 from perception.boxes import clip_px
 from perception.events import count_frame
 from perception.tracking.base import Tracker
+from perception.tracking.longterm._protocols import GatedLearning, ReportsConfidence, Repositionable
 from perception.tracking.longterm.motion import (
     CameraMotion,
     MotionConfig,
@@ -91,41 +91,6 @@ from perception.tracking.longterm.verifier import NCCVerifier, ObservesFrames, S
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
 __all__ = ["GatedLearning", "LongTermConfig", "LongTermTracker", "ReportsConfidence", "Repositionable"]
-
-
-@runtime_checkable
-class Repositionable(Protocol):
-    """A local tracker that accepts a search prior before its next ``update``: move the search
-    centre (and size) to ``box`` without touching the learnt model (seed C's CME "resets the
-    search region of the local tracker")."""
-
-    def reposition(self, box: BoxPx) -> None:
-        """Search around ``box`` (pixels) on the next ``update``."""
-
-
-@runtime_checkable
-class GatedLearning(Protocol):
-    """A local tracker whose model update can be vetoed: with ``defer_learning`` set, ``update``
-    keeps its model update pending, and ``settle(learn)`` applies it (``True``) or drops it; a
-    pending update not settled is applied by the next ``update``."""
-
-    defer_learning: bool
-
-    def settle(self, learn: bool) -> None:
-        """Apply or drop the last update's pending model update."""
-
-
-class _HasPsr(Protocol):
-    @property
-    def psr(self) -> float: ...
-
-
-@runtime_checkable
-class ReportsConfidence(Protocol):
-    """A local tracker that exposes its last step's PSR (``FusionTracker.confidence``)."""
-
-    @property
-    def confidence(self) -> _HasPsr: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +128,12 @@ class LongTermConfig:
     verifier's; :meth:`with_thresholds` sets another verifier's)."""
     redetect_interval: int = 1
     """While searching, re-detect on every this-many-th frame (the others report ``LOST``)."""
+    resume_frames: int = 0
+    """While searching, keep running a :class:`ReportsConfidence` local tracker (its model update
+    dropped) and end the search where it is after this many frames in a row on which it is sure
+    (score and PSR at least the switcher's ``unsure_score`` / ``unsure_psr``), reported
+    ``REDETECTED``; 0: the search ends by re-detection only. For a verifier fooled by a shadow
+    while the DCF holds the target (docs/NOTES.md, sessions 13-14)."""
     templates_per_pass: int = 2
     """Templates matched per re-detection pass: the first (operator) sample and the latest ones."""
     use_events: bool = True
@@ -172,7 +143,7 @@ class LongTermConfig:
 
     def __post_init__(self) -> None:
         ints = {"reference_age": 1, "memory_size": 1, "sample_interval": 1, "coast_frames": 0,
-                "redetect_interval": 1, "templates_per_pass": 1, "event_min_count": 1}
+                "redetect_interval": 1, "resume_frames": 0, "templates_per_pass": 1, "event_min_count": 1}
         for name, least in ints.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
@@ -259,6 +230,8 @@ class LongTermTracker:
         self._refs = ReferenceBuffer(self.config.reference_age)
         self._switch = SwitcherState()
         self._index = -1
+        self._sure_run = 0
+        """Consecutive sure local frames while searching (``resume_frames``)."""
         self._ready = False
 
     def __repr__(self) -> str:
@@ -293,7 +266,7 @@ class LongTermTracker:
         self._prev_motion = self._motion_from = None
         self._local_box = box
         self._switch = SwitcherState()
-        self._index = 0
+        self._index = self._sure_run = 0
         self.searching = False
         self._refs.clear()
         self._blind = gray is None or sample is None
@@ -458,6 +431,11 @@ class LongTermTracker:
     def _search(self, obs: Observation, gray: npt.NDArray[np.uint8]) -> TrackResult:
         """One re-detection pass (or a ``LOST`` frame between passes)."""
         self._switch = SwitcherState(self._switch.low_run, uncertain=True)
+        if self.config.resume_frames and isinstance(self.local, ReportsConfidence):
+            with self._timed("local"):
+                resumed = self._resume(obs, self.local)
+            if resumed is not None:
+                return resumed
         if self._index % self.config.redetect_interval:
             return self._lost(obs, 0.0)
         with self._timed("redetect"):
@@ -470,13 +448,27 @@ class LongTermTracker:
             return self._lost(obs, _finite(scores[best]))
         return self._reacquire(obs, candidates[best].box, scores[best])
 
+    def _resume(self, obs: Observation, local: ReportsConfidence) -> TrackResult | None:
+        """The local tracker's step while searching (``LongTermConfig.resume_frames``)."""
+        self._settle(False)
+        result = self._local_update(obs)
+        self._settle(False)
+        sw = self.config.switcher
+        sure = (result.box is not None and result.score >= sw.unsure_score
+                and float(local.confidence.psr) >= sw.unsure_psr)
+        self._sure_run = self._sure_run + 1 if sure else 0
+        if result.box is None or self._sure_run < self.config.resume_frames:
+            return None
+        self._switch, self.searching, self._sure_run = SwitcherState(), False, 0
+        return TrackResult(obs.t_us, result.box, float(result.score), TrackState.REDETECTED)
+
     def _reacquire(self, obs: Observation, box: BoxPx, score: float) -> TrackResult:
         try:
             self.local.initialize(obs, box)
         except ValueError:  # e.g. a box too thin for the local tracker after rounding
             return self._lost(obs, _finite(score))
         self._refs.clear()
-        self._switch = SwitcherState()
+        self._switch, self._sure_run = SwitcherState(), 0
         self.searching = False
         self._local_box, self._prev_motion, self._motion_from = box, None, None
         return TrackResult(obs.t_us, box, float(score), TrackState.REDETECTED)

@@ -4,6 +4,7 @@ is back, and the local tracker's results untouched while nothing is lost."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,8 @@ from perception.tracking.longterm import (
     Repositionable,
 )
 from perception.tracking.longterm.switcher import SwitcherConfig
+from perception.tracking.longterm.updater import Sample
+from perception.tracking.longterm.verifier import NCCVerifier
 from perception.tracking.opencv import OpenCVTracker
 from perception.types import BoxPx, Observation, TrackResult, TrackState
 
@@ -253,6 +256,39 @@ def test_low_frames_veto_the_local_model_update() -> None:
     off = ScriptedGated([box], psr=20.0)
     LongTermTracker(off, LongTermConfig(veto_local=False))
     assert not off.defer_learning
+
+
+class FooledVerifier(NCCVerifier):
+    """Scores every box 0 after initialisation, as the net verifier did under a shadow."""
+
+    def score(self, gray: np.ndarray, boxes: Sequence[BoxPx],
+              memory: Sequence[Sample]) -> tuple[float, ...]:
+        return tuple(0.0 for _ in boxes)
+
+
+@pytest.mark.parametrize("psr", [20.0, 2.0])
+def test_a_sure_local_tracker_ends_the_search_with_resume_frames(psr: float) -> None:
+    """The verifier is fooled on every frame, so the switcher searches and re-detection never
+    accepts. With ``resume_frames=3`` the local tracker runs on (its model update dropped) and,
+    when sure (PSR 20 >= unsure_psr 8), its box ends the search after three frames, without a
+    re-initialisation; an unsure one (PSR 2) stays LOST, as does any tracker with the option off."""
+    box = BoxPx(100.0, 100.0, 24.0, 24.0)
+    runs = {}
+    for resume in (0, 3):
+        local = ScriptedGated([box] * 40, psr=psr)
+        lt = LongTermTracker(local, LongTermConfig(resume_frames=resume), verifier=FooledVerifier())
+        lt.initialize(observation(0, _frame((100, 100))), box)
+        runs[resume] = [lt.update(observation(i, _frame((100, 100)))).state for i in range(1, 13)]
+        assert local.inits == [(0, box)]  # never re-initialised: no candidate was accepted
+        assert True not in local.settled[lt.config.switcher.patience:]  # no learning while searching
+    patience = LongTermConfig().switcher.patience
+    assert runs[0][patience - 1:] == [TrackState.LOST] * (13 - patience)
+    if psr < 8.0:
+        assert runs[3] == runs[0]
+        return
+    # search frames patience, +1, +2 are sure: the third ends the search, then the next round
+    assert runs[3][patience - 1:patience + 2] == [TrackState.LOST, TrackState.LOST, TrackState.REDETECTED]
+    assert runs[3][:patience - 1] == runs[0][:patience - 1]
 
 
 def test_errors_and_config_validation() -> None:

@@ -33,7 +33,9 @@ local tracker untouched, or reported ``LOST`` while searching):
    ``accept_similarity`` (seed C's ``t^S``) re-initialises the local tracker and the frame reports
    ``REDETECTED`` with that box (the CME references are dropped: the track is discontinuous, and
    a re-detected frame never serves as one). Otherwise ``LOST`` with ``box=None`` and the best
-   candidate's similarity as the score.
+   candidate's similarity as the score. With ``resume_frames`` set, a local tracker that reports
+   its PSR keeps running while searching (model update dropped) and ``resume_frames`` sure frames
+   in a row end the search at its box (``REDETECTED``, no re-initialisation).
 
 Initialised without a frame (an event-only stream), the layer has nothing to verify against and
 passes the local tracker through until the next :meth:`LongTermTracker.initialize`.
@@ -432,8 +434,7 @@ class LongTermTracker:
         """One re-detection pass (or a ``LOST`` frame between passes)."""
         self._switch = SwitcherState(self._switch.low_run, uncertain=True)
         if self.config.resume_frames and isinstance(self.local, ReportsConfidence):
-            with self._timed("local"):
-                resumed = self._resume(obs, self.local)
+            resumed = self._resume(obs, self.local)
             if resumed is not None:
                 return resumed
         if self._index % self.config.redetect_interval:

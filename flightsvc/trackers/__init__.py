@@ -143,8 +143,9 @@ on real video (session 12: real check split -0.046 +- 0.013, lower on 6 of 6; re
 _COLOUR = types.MappingProxyType({"colour_weight": 2.0})
 """Chroma channels beside the frame features where the frames have colour (session 13, chosen on
 the real train split and hdr-val: real train SRE-5 success +0.070 +- 0.036, hdr-val +0.016 +-
-0.011; weights 1, 3, 4 gave +0.039, +0.048, +0.034 on real train). Not in ``fusion-star``: its
-feature fusion adds the branches channel by channel."""
+0.011; weights 1, 3, 4 gave +0.039, +0.048, +0.034 on real train). Not in ``fusion-star`` (or
+``events``): not measured there (feature fusion would pass the chroma channels through, see
+:func:`~perception.tracking.fusion_box.fused_spectrum`)."""
 
 PRESETS: Mapping[str, TrackerPreset] = types.MappingProxyType({
     "csrt": TrackerPreset(opencv="csrt"),

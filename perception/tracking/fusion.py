@@ -242,7 +242,8 @@ class FusionTracker:
             spectra["events"] = torch.fft.rfft2(feats.events * self._window)
         # Response fusion keeps no fused model, so it needs no fused spectrum either.
         if "frames" in spectra and feats.events is not None and self.config.fusion == "features":
-            spectra["fused"] = fused_spectrum(spectra["frames"], spectra["events"], feats.frames is not None)
+            spectra["fused"] = fused_spectrum(spectra["frames"], spectra["events"],
+                                              self.config.frame_features != "hog")
         return spectra
 
     def _scale_ids(self, st: FusionState) -> list[int]:
